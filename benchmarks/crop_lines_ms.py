@@ -24,11 +24,11 @@ from pathlib import Path  # noqa: E402
 import cv2  # noqa: E402
 
 from agrivision.config import AgrivisionConfig, VegetationConfig  # noqa: E402
+from agrivision.croplines.particle import CascadedParticleFilter  # noqa: E402
+from agrivision.croplines.ransac import detect_rows_ransac  # noqa: E402
+from agrivision.croplines.vegetation import VegetationPipeline  # noqa: E402
 from agrivision.experiments.crop_lines import experiment_config  # noqa: E402
 from agrivision.io.bags import BagReader, ImageMsg  # noqa: E402
-from agrivision.rows.particle import CascadedParticleFilter  # noqa: E402
-from agrivision.rows.ransac import detect_rows_ransac  # noqa: E402
-from agrivision.rows.vegetation import VegetationPipeline  # noqa: E402
 from agrivision.sim.episode import EpisodeSpec, default_camera, simulate_episode  # noqa: E402
 
 

@@ -32,7 +32,7 @@ from agrivision.geometry import (
     ground_lookup,
     pixel_to_ground,
 )
-from agrivision.rows.guidance import (
+from agrivision.rowfollow.guidance import (
     GuidanceConfig,
     GuidanceEstimator,
     bottom_centre_window,

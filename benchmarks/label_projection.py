@@ -20,8 +20,8 @@ import time
 import numpy as np
 
 from agrivision.geometry import Mount, PinholeCamera, pixel_to_ground
-from agrivision.rows.fieldmodel import FieldModel
-from agrivision.rows.labels import LabelProjector
+from agrivision.rowfollow.fieldmodel import FieldModel
+from agrivision.rowfollow.labels import LabelProjector
 
 
 def _per_frame_ms(fn, poses, repeats: int = 5) -> float:

@@ -292,7 +292,7 @@ def label(
     from agrivision.io.atomic import write_text_atomic
     from agrivision.io.masks import overlay, write_image, write_mask_png
     from agrivision.io.rowmap import read_rowmap
-    from agrivision.rows.label_pipeline import LabelRun, LabelTopics
+    from agrivision.rowfollow.labelling import LabelRun, LabelTopics
     from agrivision.sim.episode import prepare_output
 
     cfg = load_config(config)
@@ -366,7 +366,7 @@ def guide(
     from agrivision.io.atomic import write_text_atomic
     from agrivision.io.detect import DataKind, detect_kind
     from agrivision.io.masks import read_mask_png
-    from agrivision.rows.guidance import GuidanceEstimator, RowKalmanFilter
+    from agrivision.rowfollow.guidance import GuidanceEstimator, RowKalmanFilter
     from agrivision.sim.episode import prepare_output
 
     if not fps > 0:
@@ -471,10 +471,10 @@ def rows_detect(
     from rich.progress import Progress
 
     from agrivision.config import load_config, write_resolved_config
+    from agrivision.croplines.preview import grid_overlay
+    from agrivision.croplines.runner import CropLineRun, LineTopics
     from agrivision.io.atomic import write_text_atomic
     from agrivision.io.masks import write_image
-    from agrivision.rows.line_pipeline import CropLineRun, LineTopics
-    from agrivision.rows.preview import grid_overlay
     from agrivision.sim.episode import prepare_output
 
     cfg = load_config(config, overrides={"vegetation": {"method": input}})

@@ -20,9 +20,9 @@ from typing import Any, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from agrivision.classes import CROP, CROP_ROW_CLASSES, GREENHOUSE_CLASSES
 from agrivision.errors import ConfigError
 from agrivision.io.atomic import write_text_atomic
-from agrivision.rows.grid import GroundGrid
 
 
 class StageConfig(BaseModel):
@@ -138,12 +138,13 @@ class RowFilterConfig(StageConfig):
 
 
 class GuidanceConfig(StageConfig):
-    """Parameters of :func:`agrivision.rows.guidance.estimate_guidance` (seed 1 Sec. III-C;
+    """Parameters of :func:`agrivision.rowfollow.guidance.estimate_guidance` (seed 1 Sec. III-C;
     the paper gives no values, so every default is our choice, checked on simulated masks at
     640x480 and 176x320)."""
 
-    crop_class: int = Field(1, ge=0, description="class id of crop pixels in the mask")
-    num_classes: int = Field(3, ge=1, description="valid mask values are 0 .. num_classes-1")
+    crop_class: int = Field(CROP, ge=0, description="class id of crop pixels in the mask")
+    num_classes: int = Field(len(CROP_ROW_CLASSES), ge=1,
+                             description="valid mask values are 0 .. num_classes-1")
     window_rows_fraction: float = Field(
         0.25, gt=0.0, le=1.0, description="bottom fraction of image rows in the active-row window")
     window_cols_fraction: float = Field(
@@ -194,7 +195,25 @@ class GuidanceConfig(StageConfig):
 
 
 
-#: Seed 4 vegetation stages (agrivision.rows.vegetation).
+class ControlConfig(StageConfig):
+    """Gains and limits of the row-following steering law (:mod:`agrivision.rowfollow.control`;
+    all values ours; Bakken et al. drive at 0.5 m/s, Sec. IV-A)."""
+
+    speed_mps: float = Field(0.5, gt=0.0, description="forward speed v (seed 1: 0.5 m/s)")
+    heading_gain_per_s: float = Field(1.5, gt=0.0, description="k_psi: yaw rate per rad of delta")
+    cross_track_gain_per_s: float = Field(0.5, ge=0.0, description="k_e: Stanley cross-track gain")
+    softening_speed_mps: float = Field(0.1, ge=0.0, description="v_soft: keeps the cross-track "
+                                                                "term finite at low speed")
+    max_yaw_rate_rad_s: float = Field(0.5, gt=0.0, description="|omega| saturation")
+    on_lost: Literal["hold", "straight"] = Field(
+        "hold", description="without a usable estimate: hold the last command or go straight")
+    max_hold_frames: int = Field(6, ge=0, description="SteeringController: lost frames in a row "
+                                                      "that hold the last command (1 s at 6 fps); "
+                                                      "then straight")
+
+
+
+#: Seed 4 vegetation stages (agrivision.croplines.vegetation).
 VegetationMethod = Literal["nird", "nir", "exg", "ndvi"]
 VegetationReduce = Literal["max", "mean"]
 VegetationThreshold = Literal["adaptive", "otsu", "li"]
@@ -206,7 +225,7 @@ MIN_CONTRAST = 0.1
 
 
 class VegetationConfig(StageConfig):
-    """Parameters of :class:`agrivision.rows.vegetation.VegetationPipeline` (seed 4 Sec. 2.1 /
+    """Parameters of :class:`agrivision.croplines.vegetation.VegetationPipeline` (seed 4 Sec. 2.1 /
     2.2). The paper gives no values; every default is our choice, checked on the simulated
     seed 4 fields (camera 0.8 m high, 45 deg down)."""
 
@@ -249,14 +268,9 @@ class VegetationConfig(StageConfig):
             raise ValueError("grid: expected grid_x_max_m > grid_x_min_m and grid_y_max_m > grid_y_min_m")
         return self
 
-    @property
-    def grid(self) -> GroundGrid:
-        return GroundGrid(self.grid_x_min_m, self.grid_x_max_m, self.grid_y_min_m,
-                          self.grid_y_max_m, self.grid_cell_m)
-
 
 class RansacConfig(StageConfig):
-    """Parameters of :func:`agrivision.rows.ransac.detect_rows_ransac` (seed 4 Sec. 2.2 gives no
+    """Parameters of :func:`agrivision.croplines.ransac.detect_rows_ransac` (seed 4 Sec. 2.2 gives no
     values; all ours, for skeleton points of a 1 cm ground grid with rows 0.2 .. 1.5 m apart)."""
 
     threshold_m: float = Field(0.03, gt=0.0, description="RANSAC inlier distance (m)")
@@ -276,7 +290,7 @@ class RansacConfig(StageConfig):
 
 
 class ParticleFilterConfig(StageConfig):
-    """Parameters of :class:`agrivision.rows.particle.CascadedParticleFilter` (seed 4 Sec. 2.3 gives only
+    """Parameters of :class:`agrivision.croplines.particle.CascadedParticleFilter` (seed 4 Sec. 2.3 gives only
     ``eps_max = 0.15 .. 0.25`` m; all other defaults are ours)."""
 
     particles_line: int = Field(300, ge=10, description="particles of filter 1 (r, theta)")
@@ -333,7 +347,6 @@ class ParticleFilterConfig(StageConfig):
 
 #: Seed 1 segmentation networks (built by agrivision.learn.models.build_model) and classes.
 SEGMENTATION_MODELS: tuple[str, ...] = ("segnet-resnet50", "lraspp-mobilenetv3", "tiny-unet")
-CROP_ROW_CLASSES: tuple[str, ...] = ("background", "crop", "lane")
 #: Learning rates when ``TrainConfig.lr`` is None (torch's / Keras's defaults).
 DEFAULT_LEARNING_RATE: dict[str, float] = {"adadelta": 1.0, "adam": 1e-3}
 
@@ -454,7 +467,6 @@ class OdometryConfig(StageConfig):
 
 
 #: Greenhouse object classes of seed 2 (SegNet's outputs reduced to these three, Sec. IV-C).
-GREENHOUSE_CLASSES: tuple[str, ...] = ("building", "tree", "pavement")
 
 
 class SemanticMapConfig(StageConfig):
@@ -499,6 +511,7 @@ class AgrivisionConfig(StageConfig):
     sync: SyncConfig = SyncConfig()
     field_model: FieldModelConfig = FieldModelConfig()
     guidance: GuidanceConfig = GuidanceConfig()
+    control: ControlConfig = ControlConfig()
     vegetation: VegetationConfig = VegetationConfig()
     ransac: RansacConfig = RansacConfig()
     particle_filter: ParticleFilterConfig = ParticleFilterConfig()

@@ -3,13 +3,13 @@
 import numpy as np
 import pytest
 
+from agrivision.classes import CROP as CLASS_CROP
+from agrivision.classes import LANE as CLASS_LANE
 from agrivision.errors import ConfigError
 from agrivision.geometry import SE3, Mount, PinholeCamera, pixel_to_ground
 from agrivision.sim.field import FieldSpec, build_field
 from agrivision.sim.presets import PRESETS, get_preset
 from agrivision.sim.render import (
-    CLASS_CROP,
-    CLASS_LANE,
     MATERIALS,
     Lighting,
     Renderer,

@@ -12,7 +12,7 @@ camera images alone:
    classical: Excess Green with Otsu's threshold, crop (1) where vegetation, 0 elsewhere. The
    CNN of issue 5 items 1-3 plugs in here;
 3. **guide**: :class:`GuidanceEstimator` with the camera scaled to the mask size;
-4. **steer**: :class:`agrivision.rows.control.SteeringController` (Stanley yaw rate);
+4. **steer**: :class:`agrivision.rowfollow.control.SteeringController` (Stanley yaw rate);
 5. **move**: a unicycle ``(x, y, yaw)`` at ``speed`` for one camera period (6 fps), exact
    arc integration in the horizontal field plane (slopes do not shorten the step; no wheel
    slip; the command acts at once: no processing latency).
@@ -50,13 +50,13 @@ from numpy.typing import NDArray
 from scipy.optimize import minimize_scalar
 
 from agrivision.config import AgrivisionConfig, CameraConfig, GuidanceConfig, RowFilterConfig
+from agrivision.croplines.vegetation import exg, threshold_global
 from agrivision.errors import ConfigError
 from agrivision.experiments.common import check_output, write_results
 from agrivision.geometry import SE3
 from agrivision.geometry.transforms import wrap_angle
-from agrivision.rows.control import ControlConfig, SteeringController
-from agrivision.rows.guidance import GuidanceEstimator, RowKalmanFilter, attitude_from_depth
-from agrivision.rows.vegetation import exg, threshold_global
+from agrivision.rowfollow.control import ControlConfig, SteeringController
+from agrivision.rowfollow.guidance import GuidanceEstimator, RowKalmanFilter, attitude_from_depth
 from agrivision.sim.field import build_field
 from agrivision.sim.presets import get_preset
 from agrivision.sim.render import Renderer

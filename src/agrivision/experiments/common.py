@@ -23,8 +23,8 @@ from agrivision.io import episode as layout
 from agrivision.io.atomic import write_text_atomic
 from agrivision.io.episode import TruthPoses, read_truth_poses
 from agrivision.io.masks import read_mask_png
-from agrivision.rows.fieldmodel import FieldModel
-from agrivision.rows.labels import reference_mask
+from agrivision.rowfollow.fieldmodel import FieldModel
+from agrivision.rowfollow.labels import reference_mask
 from agrivision.sim.episode import EpisodeSpec, simulate_episode
 
 #: Image size of ``--quick`` runs (a quarter of the paper's 640x480 pixels).

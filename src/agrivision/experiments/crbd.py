@@ -1,8 +1,8 @@
 """The Crop Row Benchmark Dataset (CRBD) scored with CRDA (Vidović, Cupec, Hocenski 2016).
 
 CRBD photos have neither depth nor calibration, so the detector is the image-space comb of
-:mod:`agrivision.rows.image_rows` on an Excess-Green vegetation mask (Otsu threshold); the
-three rows nearest the image centre are scored with :func:`agrivision.rows.crda.crda`.
+:mod:`agrivision.croplines.image_rows` on an Excess-Green vegetation mask (Otsu threshold); the
+three rows nearest the image centre are scored with :func:`agrivision.evaluation.crda.crda`.
 """
 
 from __future__ import annotations
@@ -14,11 +14,11 @@ from pathlib import Path
 import numpy as np
 
 from agrivision.config import AgrivisionConfig
+from agrivision.croplines.image_rows import fit_image_rows_rgb
 from agrivision.errors import AgrivisionError, DataFormatError
+from agrivision.evaluation.crda import crda, gt_columns, read_crp
 from agrivision.experiments.common import check_output, write_results
 from agrivision.io.masks import read_image, write_image
-from agrivision.rows.crda import crda, gt_columns, read_crp
-from agrivision.rows.image_rows import fit_image_rows_rgb
 
 #: Rows scored per image (CRDA's m) and overlays written for the worst images.
 ROWS_SCORED = 3

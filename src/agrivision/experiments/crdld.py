@@ -4,7 +4,7 @@ CRDLD's sugar-beet photos (512x512, a Husky robot's front camera) come without c
 their labels are the centre lines of the two to four crop rows around the image centre, drawn
 6 px wide. A robot following a row needs the one it straddles (seed 1, Sec. III-C, here in
 the image): so the score is that row's image angle and its column at the bottom image row,
-detected (the image-space comb of :mod:`agrivision.rows.image_rows` on Excess Green) against
+detected (the image-space comb of :mod:`agrivision.croplines.image_rows` on Excess Green) against
 the label line nearest the image centre at the bottom row. ``right_row_fraction`` counts the
 images whose detected central row lies, on average over the image rows where the labelled
 lines are drawn apart, within a quarter of the local row spacing of the labelled one (the
@@ -23,11 +23,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agrivision.config import AgrivisionConfig
+from agrivision.croplines.image_rows import fit_image_rows_rgb
 from agrivision.errors import AgrivisionError, DataFormatError
 from agrivision.experiments.common import check_output, write_results
 from agrivision.geometry.lines import Line2D, fit_line_lstsq
 from agrivision.io.masks import read_image, write_image
-from agrivision.rows.image_rows import fit_image_rows_rgb
 
 #: Label pixels are white lines in a JPEG: on above this grey level (CRDLD's SOURCE.md).
 LABEL_ON_LEVEL = 127

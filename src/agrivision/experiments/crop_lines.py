@@ -20,15 +20,15 @@ from typing import Any
 import numpy as np
 
 from agrivision.config import AgrivisionConfig, CameraConfig, MountConfig
+from agrivision.croplines.particle import CascadedParticleFilter, ParticleFilterConfig
+from agrivision.croplines.ransac import RansacConfig, detect_rows_ransac
+from agrivision.croplines.runner import odometry_steps
+from agrivision.croplines.vegetation import VegetationConfig, VegetationPipeline
 from agrivision.errors import ConfigError
 from agrivision.experiments.common import check_output, simulate, write_results
 from agrivision.io import episode as layout
 from agrivision.io.bags import BagReader, ImageMsg
 from agrivision.io.episode import read_truth_poses
-from agrivision.rows.line_pipeline import odometry_steps
-from agrivision.rows.particle import CascadedParticleFilter, ParticleFilterConfig
-from agrivision.rows.ransac import RansacConfig, detect_rows_ransac
-from agrivision.rows.vegetation import VegetationConfig, VegetationPipeline
 from agrivision.sim.episode import EpisodeSpec, default_camera
 from agrivision.sim.presets import get_preset
 
@@ -54,7 +54,7 @@ def experiment_config(quick: bool) -> AgrivisionConfig:
 
 def _truth(folder: Path) -> tuple[np.ndarray, np.ndarray]:
     """True line of the followed row per frame in the base ground frame (the rows' convention
-    of :class:`~agrivision.rows.particle.PatternEstimate`): r = -offset, theta = pi/2 - dev."""
+    of :class:`~agrivision.croplines.particle.PatternEstimate`): r = -offset, theta = pi/2 - dev."""
     poses = read_truth_poses(folder)
     return -poses.lateral_offset_m, math.pi / 2 - poses.heading_deviation_rad
 

@@ -6,10 +6,10 @@ Bonirob robot with a two-band camera. Layout (``SOURCE.md`` of the shared copy):
 * ``images/NNN_image.png`` - 1296 x 966, 3 x 8 bit, **R = B = red, G = NIR**;
 * ``masks/NNN_mask.png`` - 1-bit, **0 = vegetation**, 1 = soil / background.
 
-There is no depth, so only the spectral stages of :mod:`agrivision.rows.vegetation` apply:
-NDVI ``(NIR - R) / (NIR + R)`` (:func:`~agrivision.rows.vegetation.ndvi`) and NIR alone
-(:func:`~agrivision.rows.vegetation.nir_segmentation`), each thresholded per image by Otsu
-(:func:`~agrivision.rows.vegetation.threshold_global`) - no training, no tuned constant.
+There is no depth, so only the spectral stages of :mod:`agrivision.croplines.vegetation` apply:
+NDVI ``(NIR - R) / (NIR + R)`` (:func:`~agrivision.croplines.vegetation.ndvi`) and NIR alone
+(:func:`~agrivision.croplines.vegetation.nir_segmentation`), each thresholded per image by Otsu
+(:func:`~agrivision.croplines.vegetation.threshold_global`) - no training, no tuned constant.
 Per image: vegetation IoU ``TP / (TP + FP + FN)``, precision ``TP / (TP + FP)`` and recall
 ``TP / (TP + FN)`` against the mask; ``metrics.json`` holds their means and medians per
 method (``ndvi.iou_mean``, ``nir.iou_mean``, ...), ``n_images`` and per-image values
@@ -28,10 +28,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agrivision.config import AgrivisionConfig
+from agrivision.croplines.vegetation import ndvi, nir_segmentation, threshold_global
 from agrivision.errors import DataFormatError
 from agrivision.experiments.common import write_results
 from agrivision.io.masks import overlay, read_image, read_mask_png, write_image
-from agrivision.rows.vegetation import ndvi, nir_segmentation, threshold_global
 
 IMAGE_DIR, MASK_DIR = "images", "masks"
 IMAGE_SUFFIX, MASK_SUFFIX = "_image.png", "_mask.png"

@@ -27,8 +27,8 @@ from agrivision.experiments.common import (
 from agrivision.experiments.label_quality import field_model
 from agrivision.io import episode as layout
 from agrivision.io.rowmap import read_rowmap
-from agrivision.rows.guidance import GuidanceEstimate, GuidanceEstimator
-from agrivision.rows.label_pipeline import LabelRun
+from agrivision.rowfollow.guidance import GuidanceEstimate, GuidanceEstimator
+from agrivision.rowfollow.labelling import LabelRun
 from agrivision.sim.episode import EpisodeSpec, default_camera, default_mount
 
 QUICK_FRAMES, FULL_FRAMES = 12, 60

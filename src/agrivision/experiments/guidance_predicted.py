@@ -18,7 +18,7 @@ from agrivision.experiments.common import check_output, write_results
 from agrivision.experiments.guidance_labels import errors, plot_traces
 from agrivision.experiments.segmentation import prepare, train_on
 from agrivision.learn.train import load_checkpoint, predict
-from agrivision.rows.guidance import GuidanceEstimator
+from agrivision.rowfollow.guidance import GuidanceEstimator
 from agrivision.sim.episode import default_camera, default_mount
 
 

@@ -21,6 +21,7 @@ import numpy as np
 
 from agrivision.config import AgrivisionConfig
 from agrivision.errors import ConfigError
+from agrivision.evaluation.segmentation import confusion_matrix, frequency_weighted_iou, mean_iou
 from agrivision.experiments.common import (
     check_output,
     episode_truth,
@@ -31,9 +32,8 @@ from agrivision.experiments.common import (
 from agrivision.io import episode as layout
 from agrivision.io.masks import overlay, write_image
 from agrivision.io.rowmap import read_rowmap
-from agrivision.learn.metrics import confusion_matrix, frequency_weighted_iou, mean_iou
-from agrivision.rows.fieldmodel import FieldModel
-from agrivision.rows.label_pipeline import Attitude, FrameLabel, LabelRun
+from agrivision.rowfollow.fieldmodel import FieldModel
+from agrivision.rowfollow.labelling import Attitude, FrameLabel, LabelRun
 from agrivision.sim.episode import EpisodeSpec
 
 #: Frames per drive: quick runs / paper-sized runs (seed 1 tests on 46 frames).

@@ -21,6 +21,7 @@ import torch
 
 from agrivision.config import AgrivisionConfig
 from agrivision.errors import ConfigError
+from agrivision.evaluation.segmentation import confusion_matrix, frequency_weighted_iou
 from agrivision.experiments.common import (
     EpisodeTruth,
     check_output,
@@ -35,9 +36,8 @@ from agrivision.io.bags import BagReader, ImageMsg
 from agrivision.io.masks import write_image, write_mask_png
 from agrivision.io.rowmap import read_rowmap
 from agrivision.learn.data import SegmentationDataset, resize_mask, split_train_val
-from agrivision.learn.metrics import confusion_matrix, frequency_weighted_iou
 from agrivision.learn.train import TrainConfig, load_checkpoint, predict, train
-from agrivision.rows.label_pipeline import LabelRun
+from agrivision.rowfollow.labelling import LabelRun
 from agrivision.sim.episode import EpisodeSpec
 
 PRESET = "strawberry-slalom"

@@ -26,6 +26,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy import stats
 
 from agrivision.errors import GeometryError
+from agrivision.geometry.ransac import ransac
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -177,33 +178,51 @@ def fit_line_ransac(
     Returns:
         The refined line and an ``(N,)`` inlier mask.
     """
-    if not threshold > 0:
-        raise GeometryError(f"threshold: expected > 0, got {threshold}")
-    if iterations < 1:
-        raise GeometryError(f"iterations: expected >= 1, got {iterations}")
     p = _points(points)
-    gen = np.random.default_rng(rng)
-    pairs = np.stack([gen.integers(0, len(p), iterations), gen.integers(0, len(p), iterations)], 1)
-    a, b = p[pairs[:, 0]], p[pairs[:, 1]]
-    direction = b - a
+    result = ransac(p, 2, _line_hypotheses, _line_distances, _line_refit, threshold, iterations, rng,
+                    refinements=2)
+    if result.hypothesis_inliers < max(min_inliers, 2):
+        raise GeometryError(f"RANSAC found {result.hypothesis_inliers} inliers, expected at least "
+                            f"{min_inliers}")
+    normal_x, normal_y, r = result.params
+    return Line2D(float(r), float(np.arctan2(normal_y, normal_x))), result.inliers
+
+
+def _line_hypotheses(samples: FloatArray) -> tuple[FloatArray, BoolArray]:
+    """``(K, 2, 2)`` point pairs -> ``(K, 3)`` lines ``(n_x, n_y, r)`` and non-coincident pairs."""
+    a, direction = samples[:, 0], samples[:, 1] - samples[:, 0]
     length = np.hypot(direction[:, 0], direction[:, 1])
     ok = length > 1e-12
-    if not np.any(ok):
-        raise GeometryError("points: all sampled pairs coincide, the line is undefined")
-    normal = np.stack([-direction[ok, 1], direction[ok, 0]], 1) / length[ok, None]
-    r = np.einsum("ij,ij->i", normal, a[ok])
-    counts = (np.abs(p @ normal.T - r) <= threshold).sum(0)  # (hypotheses,)
-    best = int(np.argmax(counts))
-    inliers = np.abs(p @ normal[best] - r[best]) <= threshold
-    if inliers.sum() < max(min_inliers, 2):
-        raise GeometryError(f"RANSAC found {inliers.sum()} inliers, expected at least {min_inliers}")
-    line = fit_line_lstsq(p[inliers])
-    # One refit round: the least-squares line may gather inliers the pair missed.
-    refined = np.abs(line.signed_distance(p)) <= threshold
-    if refined.sum() >= inliers.sum():
-        inliers = refined
-        line = fit_line_lstsq(p[inliers])
-    return line, inliers
+    normal = np.stack([-direction[:, 1], direction[:, 0]], 1) / np.where(ok, length, 1.0)[:, None]
+    return np.column_stack([normal, np.einsum("ij,ij->i", normal, a)]), ok
+
+
+def _line_distances(params: FloatArray, points: FloatArray) -> FloatArray:
+    return np.abs(points @ params[:, :2].T - params[:, 2])
+
+
+def _line_refit(points: FloatArray) -> FloatArray:
+    line = fit_line_lstsq(points)
+    return np.array([*line.normal, line.r])
+
+
+def heading_offset_from_line(r: ArrayLike, theta: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    """Robot heading deviation and lateral offset from crop-row line(s) in the ground frame.
+
+    The row is ``x cos(theta) + y sin(theta) = r`` (``theta`` in ``[0, pi)``, a row along the
+    base's x axis has ``theta = pi/2``) in the robot's ground frame (x forward, y left). Taking
+    the row direction forward, the heading deviation (robot yaw minus row direction, > 0 when the
+    robot is turned counter-clockwise from the row) is ``pi/2 - theta`` and the lateral offset
+    (> 0 when the robot is left of the row) is ``-r``. Used by row following (Bakken et al.
+    2021) and crop lines (Halmetschlager et al.) alike.
+
+    Args:
+        r, theta: ``(...)`` line offsets (m) and normal angles (rad).
+
+    Returns:
+        ``(heading_deviation_rad, lateral_offset_m)``, each ``(...)``.
+    """
+    return np.pi / 2 - np.asarray(theta, dtype=np.float64), -np.asarray(r, dtype=np.float64)
 
 
 def fit_line_theil_sen(points: ArrayLike) -> Line2D:

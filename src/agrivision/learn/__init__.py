@@ -6,5 +6,5 @@
 * :mod:`~agrivision.learn.train` - cross-entropy ignoring class 0, Adadelta, early stopping,
   resumable checkpoints, ``predict``;
 * :mod:`~agrivision.learn.onnx` - export and ONNX Runtime inference;
-* :mod:`~agrivision.learn.metrics` - confusion matrix, IoU, mIoU, fwIoU (Sec. IV-A.4).
+* :mod:`~agrivision.evaluation.segmentation` - confusion matrix, IoU, mIoU, fwIoU (Sec. IV-A.4).
 """

@@ -31,7 +31,7 @@ from numpy.typing import NDArray
 from PIL import Image
 from torch.utils.data import Dataset, Subset
 
-from agrivision.config import CROP_ROW_CLASSES
+from agrivision.classes import CROP_ROW_CLASSES
 from agrivision.errors import DataFormatError
 from agrivision.io.labelme import read_labelme_mask
 from agrivision.io.masks import read_image, read_mask_png

@@ -39,13 +39,13 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from agrivision.classes import NUM_CROP_ROW_CLASSES
 from agrivision.config import SEGMENTATION_MODELS
 from agrivision.errors import ConfigError
 
 #: Names accepted by :func:`build_model` (declared in the config, which must not import torch).
 MODEL_NAMES: tuple[str, ...] = SEGMENTATION_MODELS
-#: Crop-row classes of seed 1: background, crop, lane.
-DEFAULT_NUM_CLASSES = 3
+DEFAULT_NUM_CLASSES = NUM_CROP_ROW_CLASSES
 #: Stride of the segnet-resnet50 output before the final resize (SegNet decoder output).
 SEGNET_OUTPUT_STRIDE = 2
 #: Channels of the segnet-resnet50 decoder blocks (after the 1x1 reduction of layer3).

@@ -3,7 +3,7 @@
 Seed 1's setup: categorical cross-entropy "ignoring the zero class" (here
 ``torch.nn.CrossEntropyLoss(ignore_index=0)``: pixels labelled background contribute neither
 loss nor gradient), Adadelta, and early stopping that keeps the epoch with the lowest validation
-loss. The validation mean IoU is over crop and lane (:func:`agrivision.learn.metrics.mean_iou`),
+loss. The validation mean IoU is over crop and lane (:func:`agrivision.evaluation.segmentation.mean_iou`),
 scored on the pixels whose label is not 0, the same pixels the loss sees.
 
 Determinism: the model is initialised after ``torch.manual_seed(seed)``; epoch ``e`` shuffles
@@ -37,9 +37,9 @@ from torch.utils.data import DataLoader, Dataset
 
 from agrivision.config import TrainConfig
 from agrivision.errors import ConfigError, DataFormatError
+from agrivision.evaluation.segmentation import confusion_matrix, mean_iou
 from agrivision.io.atomic import atomic_path, write_text_atomic
 from agrivision.learn.data import CLASS_NAMES, preprocess
-from agrivision.learn.metrics import confusion_matrix, mean_iou
 from agrivision.learn.models import build_model
 
 #: Class whose pixels the loss ignores (seed 1: "ignoring the zero class").

@@ -23,10 +23,10 @@ import pydantic
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, model_validator
 
+from agrivision.classes import BACKGROUND as CLASS_BACKGROUND
+from agrivision.classes import CROP as CLASS_CROP
+from agrivision.classes import LANE as CLASS_LANE
 from agrivision.sim.render import (
-    CLASS_BACKGROUND,
-    CLASS_CROP,
-    CLASS_LANE,
     MATERIALS,
     NO_STRIP,
     Scene,

@@ -16,13 +16,13 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field
 
+from agrivision.classes import GREENHOUSE_CLASS_IDS
 from agrivision.sim.field import leaf_quads, leaf_scene
 from agrivision.sim.render import MATERIALS, NO_STRIP, Scene
 
 FloatArray = NDArray[np.float64]
 
 #: Pixel class ids of the renderer for seed 2's classes (building, tree, pavement); 0 = sky.
-GREENHOUSE_CLASS_IDS = {"building": 1, "tree": 2, "pavement": 3}
 
 
 class GreenhouseSpec(BaseModel):

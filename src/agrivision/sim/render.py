@@ -20,6 +20,7 @@ import numpy as np
 import open3d as o3d
 from numpy.typing import NDArray
 
+from agrivision.classes import BACKGROUND as CLASS_BACKGROUND
 from agrivision.errors import ConfigError, GeometryError
 from agrivision.geometry.camera import PinholeCamera
 from agrivision.geometry.transforms import SE3
@@ -28,8 +29,7 @@ FloatArray = NDArray[np.float64]
 
 #: Materials: what a surface is, independent of its crop-row class (seed 4 needs plant vs soil).
 MATERIALS = {"soil": 0, "plant": 1, "weed": 2, "dead": 3, "straw": 4, "offshoot": 5}
-#: Crop-row classes of seed 1.
-CLASS_BACKGROUND, CLASS_CROP, CLASS_LANE = 0, 1, 2
+
 #: Strip index of triangles outside every crop row and lane.
 NO_STRIP = -1
 #: Offset (m) of shadow-ray origins along the surface normal, against self-intersection.

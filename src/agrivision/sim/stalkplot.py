@@ -17,6 +17,9 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field
 
+from agrivision.classes import LEAF as CLASS_LEAF
+from agrivision.classes import STALK as CLASS_STALK
+from agrivision.classes import STALK_CLASSES
 from agrivision.geometry.camera import PinholeCamera
 from agrivision.geometry.transforms import SE3
 from agrivision.sim.field import leaf_quads, leaf_scene
@@ -25,8 +28,7 @@ from agrivision.sim.render import MATERIALS, NO_STRIP, Scene
 FloatArray = NDArray[np.float64]
 
 #: Pixel classes of a stalk plot (data, not crop-row classes).
-STALK_CLASSES: tuple[str, ...] = ("background", "stalk", "leaf")
-CLASS_STALK, CLASS_LEAF = 1, 2
+
 #: Facets around a stalk: the polygon's width varies by 1 - cos(pi / 32) = 0.5 % with the view.
 STALK_SIDES = 32
 #: Rings along a stalk (the taper and lean are linear, so few are needed).
