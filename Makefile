@@ -28,8 +28,10 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install -q -e ".[$(EXTRAS)]"
 	@touch $(STAMP)
 
+# The import layers first (import-linter contract in pyproject.toml), then the tests.
 # pytest exits 5 when it collected nothing: treat that as a failure, a run must execute tests.
 test: setup
+	$(BIN)/lint-imports --no-cache
 	@$(BIN)/python -m pytest -q; rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "make test: pytest collected no tests" >&2; exit 1; fi; exit $$rc
 
@@ -38,6 +40,7 @@ demo: setup
 
 lint: setup
 	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/lint-imports --no-cache
 	$(BIN)/mypy src
 
 bench: setup

@@ -90,9 +90,31 @@ class GnssConfig(StageConfig):
 
 
 class SyncConfig(StageConfig):
-    """Association of images with poses: linear / slerp interpolation, never extrapolation."""
+    """The frame source's one matching rule (:mod:`agrivision.sources.frames`): poses, odometry and
+    attitude are interpolated (linear / slerp, never extrapolated) across gaps up to ``max_gap_s``;
+    images of other roles (depth, NIR, the stereo partner) are the nearest within
+    ``max_image_offset_s``."""
 
     max_gap_s: float = Field(0.5, gt=0.0, description="largest pose gap bridged by interpolation")
+    max_image_offset_s: float = Field(
+        0.02, ge=0.0, description="largest stamp offset of a partner image (s; ours: below half a frame "
+                                  "at 30 fps)")
+
+
+class TopicsConfig(StageConfig):
+    """Bag topics by role (defaults: the simulator's, RealSense / ROS names)."""
+
+    rgb: str = Field("/camera/color/image_raw", description="colour image")
+    nir: str = Field("/camera/nir/image_raw", description="near-infrared image")
+    depth: str = Field("/camera/depth/image_raw", description="depth (32FC1 m / 16UC1 mm / compressedDepth)")
+    right: str = Field("/camera/right/image_raw", description="right image of a stereo pair")
+    mask: str = Field("/labels/mask", description="class masks (mono8)")
+    camera_info: str = Field("/camera/color/camera_info", description="CameraInfo of the colour camera")
+    odometry: str = Field("/odom", description="wheel odometry (Odometry)")
+    pose: str | None = Field(None, description="a robot pose topic (Odometry / PoseStamped), if any")
+    gnss: str = Field("/gnss/fix", description="NavSatFix of the primary antenna")
+    heading: str = Field("/gnss/heading", description="dual-antenna heading (Imu orientation)")
+    imu: str = Field("/imu/data", description="IMU with world orientation (roll / pitch)")
 
 
 class FieldModelConfig(StageConfig):
@@ -282,8 +304,10 @@ class RansacConfig(StageConfig):
     max_offset_m: float | None = Field(
         None, gt=0.0, description="lines of a bundle lie at most this far from its seed line "
                                   "(None: no limit)")
-    merge_r_tol_m: float = Field(0.06, gt=0.0,
-                                 description="lines of a bundle closer than this are one row (m)")
+    merge_r_tol_m: float = Field(
+        0.2, gt=0.0, description="lines of a bundle closer than this are one row (m): the skeleton of a "
+                                 "16 cm wide row carries several parallel lines a few cm apart; 0.2 = "
+                                 "the particle filter's eps_max_m, the smallest row spacing it allows")
     min_line_fraction: float = Field(
         0.25, ge=0.0, le=1.0, description="lines with fewer inliers than this fraction of the "
                                           "bundle's strongest line are dropped before d is estimated")
@@ -509,6 +533,7 @@ class AgrivisionConfig(StageConfig):
     mount: MountConfig = MountConfig()
     gnss: GnssConfig = GnssConfig()
     sync: SyncConfig = SyncConfig()
+    topics: TopicsConfig = TopicsConfig()
     field_model: FieldModelConfig = FieldModelConfig()
     guidance: GuidanceConfig = GuidanceConfig()
     control: ControlConfig = ControlConfig()

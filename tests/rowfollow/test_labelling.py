@@ -15,7 +15,7 @@ from agrivision.io.bags import BagWriter
 from agrivision.io.masks import read_mask_png
 from agrivision.io.rowmap import rowmap_from_arrays, write_rowmap_geojson
 from agrivision.rowfollow.fieldmodel import FieldModel
-from agrivision.rowfollow.labelling import LabelRun
+from agrivision.rowfollow.labelling import LabelRunner
 from agrivision.rowfollow.labels import LabelProjector
 
 ORIGIN = LocalENU(59.66, 10.78, 95.0)
@@ -50,9 +50,10 @@ def _bag(path: Path, gnss_gap=None, heading=True) -> Path:
 
 
 def test_labels_follow_the_gnss_pose(tmp_path):
-    run = LabelRun(_bag(tmp_path / "b"), _rowmap(), AgrivisionConfig())
-    labels = list(run)
-    assert len(labels) == 13 and not run.skipped
+    run = LabelRunner(AgrivisionConfig(), _rowmap())
+    source = run.source(_bag(tmp_path / "b"))
+    labels = list(run.run(source))
+    assert len(labels) == 13 and not run.skipped and not source.skipped
     expected = LabelProjector(CAM, AgrivisionConfig().mount.to_mount(), FieldModel()).project(
         0.1, np.radians(2.0))
     for lab in labels:
@@ -63,17 +64,18 @@ def test_labels_follow_the_gnss_pose(tmp_path):
 
 
 def test_gnss_gap_frames_are_skipped_and_listed(tmp_path):
-    run = LabelRun(_bag(tmp_path / "b", gnss_gap=(0.6, 1.5)), _rowmap(), AgrivisionConfig())
-    labels = list(run)
+    run = LabelRunner(AgrivisionConfig(), _rowmap())
+    source = run.source(_bag(tmp_path / "b", gnss_gap=(0.6, 1.5)))
+    labels = list(run.run(source))
     # The gap from 0.6 s to 1.5 s (0.9 s > the 0.5 s sync limit) hides the images at 4/6 .. 8/6 s.
     assert [lab.index for lab in labels] == [0, 1, 2, 3, 9, 10, 11, 12]
-    assert [i for i, _, _ in run.skipped] == [4, 5, 6, 7, 8]
-    assert all("no GNSS pose within 0.5 s" in reason for _, _, reason in run.skipped)
+    assert [s.index for s in source.skipped] == [4, 5, 6, 7, 8] and not run.skipped
+    assert all("no pose from GNSS '/gnss/fix': pose gap" in s.reason for s in source.skipped)
 
 
 def test_missing_heading_topic(tmp_path):
     with pytest.raises(TopicNotFoundError, match="/gnss/heading"):
-        list(LabelRun(_bag(tmp_path / "b", heading=False), _rowmap(), AgrivisionConfig()))
+        LabelRunner(AgrivisionConfig(), _rowmap()).source(_bag(tmp_path / "b", heading=False))
 
 
 def test_cli_writes_masks_and_reports_a_far_row_map(tmp_path):
@@ -111,7 +113,7 @@ def test_cli_guide_on_label_masks_and_bad_masks(tmp_path):
     out = tmp_path / "guide"
     result = runner.invoke(app, ["guide", str(labels / "masks"), "--camera", str(calib), "-o", str(out)])
     assert result.exit_code == 0, result.output
-    assert "skipped 999999.png" in result.stderr and "7" in result.stderr
+    assert "(999999, " in result.stderr and "class values [7]" in result.stderr
     rows = (out / "guidance.csv").read_text().strip().splitlines()[1:]
     assert len(rows) == 13
     # 80x60 masks: the 0.1 m / 2 deg pose of the robot is recovered roughly.
@@ -141,8 +143,9 @@ def test_lever_arm_with_imu_roll(tmp_path):
             bag.write_imu("/gnss/heading", stamp, SE3.from_rpy(yaw=yaw).quat)
             bag.write_imu("/imu/data", stamp, SE3.from_rpy(roll=roll, yaw=yaw).quat)
     config = AgrivisionConfig(gnss=GnssConfig(lever_arm_m=(0.0, 0.0, 1.5)))
-    with_imu = list(LabelRun(path, _rowmap(), config, attitude="imu"))
-    yaw_only = list(LabelRun(path, _rowmap(), config))
+    with_imu = LabelRunner(config, _rowmap(), attitude="imu").label(path)
+    yaw_only = LabelRunner(config, _rowmap()).label(path)
+    assert len(with_imu) == len(yaw_only) == 7
     assert all(abs(lab.lateral_offset_m - 0.1) < 1e-3 for lab in with_imu)
     assert all(abs(lab.roll_rad - roll) < 1e-6 for lab in with_imu)  # flat survey: IMU roll
     assert all(abs(lab.lateral_offset_m - 0.1) > 0.07 for lab in yaw_only)

@@ -13,10 +13,11 @@ from agrivision.config import AgrivisionConfig, CameraConfig
 from agrivision.geometry import LocalENU
 from agrivision.io import episode as layout
 from agrivision.io.bags import BagReader, ImageMsg
-from agrivision.io.frames import iter_frames, trajectory_from_bag
 from agrivision.io.masks import read_label_png16, read_mask_png
 from agrivision.io.rowmap import read_rowmap
 from agrivision.sim.episode import EpisodeSpec, simulate_episode
+from agrivision.sources.frames import FrameSource, PoseSpec
+from agrivision.sources.poses import trajectory_from_bag
 
 SMALL = AgrivisionConfig(camera=CameraConfig(width_px=160, height_px=120))
 runner = CliRunner()
@@ -75,8 +76,9 @@ def test_episode_round_trip_images_masks_poses(episode):
     assert np.abs(truth.lateral_offset_m).max() > 0.01
     # The frame iterator poses images with odometry (odom frame, starts at identity): the
     # distance driven between the first and last image matches the truth within the drift.
-    frames = list(iter_frames(out / layout.BAG_DIR, topics.rgb, topics.rgb_info, topics.odom))
-    assert len(frames) == 4 and frames[0].camera.width == 160
+    frames = list(FrameSource(out, {"rgb": topics.rgb}, camera_info={"rgb": topics.rgb_info},
+                              pose=PoseSpec(topic=topics.odom)))
+    assert len(frames) == 4 and frames[0].camera("rgb").width == 160
     driven = np.linalg.norm(frames[-1].pose.translation - frames[0].pose.translation)
     true = np.linalg.norm(truth.positions[-1] - truth.positions[0])
     assert driven == pytest.approx(true, abs=0.02)

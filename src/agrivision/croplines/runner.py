@@ -1,16 +1,22 @@
-"""Offline runner of seed 4's crop-line detection over a recorded drive.
+"""The crop-line runner (Halmetschlager et al.): frames in, crop lines per frame out.
 
-Per image: the vegetation pipeline (NIRD / NIR / ExG / NDVI) on the bag's NIR, depth or RGB
-images, then RANSAC line bundles or the cascaded particle filter (predicted with the wheel
-odometry between images). Frames that fail (a broken depth image, no ground plane) are
-skipped and listed; frames without plants give "no rows" (RANSAC) or a coasted estimate (PF).
+Per frame: the vegetation pipeline (NIRD / NIR / ExG / NDVI) on the frame's images, then RANSAC
+line bundles and / or the cascaded particle filter, predicted with the odometry motion since
+the last frame the filter saw. A frame the pipeline cannot use (a depth image without returns,
+no ground plane) is listed in :attr:`CropLineRunner.skipped`; its motion is carried over to the
+next frame, so the filter's prediction spans every frame it missed. Frames without plants give
+"no rows" (RANSAC) or a coasted estimate (particle filter).
+
+``agrivision rows detect`` and the Table 1 experiment both run this runner.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+import math
+import os
+import time
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Literal
 
 import numpy as np
@@ -20,124 +26,136 @@ from agrivision.config import AgrivisionConfig
 from agrivision.croplines.particle import CascadedParticleFilter
 from agrivision.croplines.ransac import detect_rows_ransac
 from agrivision.croplines.vegetation import VegetationPipeline, VegetationResult
-from agrivision.errors import AgrivisionError, CalibrationError
-from agrivision.geometry import SE3, PinholeCamera
-from agrivision.io.bags import BagReader, ImageMsg, PoseSample
-from agrivision.io.frames import iter_frames
+from agrivision.errors import AgrivisionError, CalibrationError, ConfigError
+from agrivision.geometry import SE3
+from agrivision.geometry.camera import PinholeCamera
+from agrivision.sources.frames import Frame, FrameSource, SkippedFrame, frame_source
 
 LineMethod = Literal["ransac", "pf"]
+LINE_METHODS: tuple[str, ...] = ("ransac", "pf")
+#: Image roles each vegetation method reads (NDVI takes the red band from the RGB image).
+METHOD_ROLES: dict[str, tuple[str, ...]] = {"nird": ("nir", "depth"), "nir": ("nir",), "exg": ("rgb",),
+                                            "ndvi": ("nir", "rgb")}
 
 
 @dataclass(frozen=True)
-class LineTopics:
-    """Bag topics (defaults: the simulator's)."""
+class LineEstimate:
+    """Rows ``x cos(theta) + y sin(theta) = r + k d`` on the ground grid by one method.
 
-    nir: str = "/camera/nir/image_raw"
-    depth: str = "/camera/depth/image_raw"
-    rgb: str = "/camera/color/image_raw"
-    camera_info: str = "/camera/color/camera_info"
-    odom: str = "/odom"
-
-
-@dataclass
-class FrameLines:
-    """Rows found in one frame: ``x cos(theta) + y sin(theta) = r + k d`` on the ground grid.
-
-    ``found`` is False when RANSAC found no rows or the particle filter only coasted.
+    ``found`` is False when RANSAC found no rows or the particle filter only coasted; the
+    particle filter's coasted estimate is still given (NaN before it saw plants).
     """
 
-    index: int
-    stamp_ns: int
     r: float
     theta: float
     d: float
     heading_deviation_rad: float
     lateral_offset_m: float
     found: bool
-    segmentation: VegetationResult
+    ms: float
 
-
-def odometry_steps(bag: Path, topic: str, stamps: NDArray[np.int64]) -> list[NDArray[np.float64] | None]:
-    """``(dx, dy, dyaw)`` of the robot between consecutive image stamps (the pose at the later
-    image in the frame of the earlier one), from the nearest odometry messages."""
-    with BagReader(bag) as reader:
-        odom = [m for m in reader.messages(topic) if isinstance(m, PoseSample)]
-    if not odom:
-        raise AgrivisionError(f"{bag}: no odometry on '{topic}'")
-    t = np.array([m.timestamp_ns for m in odom])
-    steps: list[NDArray[np.float64] | None] = [None]
-    for a, b in zip(stamps[:-1], stamps[1:], strict=True):
-        pa, pb = odom[int(np.argmin(np.abs(t - a)))].se3, odom[int(np.argmin(np.abs(t - b)))].se3
-        rel = pa.inverse() @ pb
-        steps.append(np.array([rel.translation[0], rel.translation[1], rel.rpy[2]]))
-    return steps
+    @classmethod
+    def none(cls, ms: float) -> LineEstimate:
+        nan = math.nan
+        return cls(nan, nan, nan, nan, nan, False, ms)
 
 
 @dataclass
-class CropLineRun:
-    """Iterate it for :class:`FrameLines`; ``skipped`` lists ``(index, stamp_ns, reason)``."""
+class FrameLines:
+    """Crop lines of one frame: per method, with the segmentation and the motion used."""
 
-    bag: Path
+    index: int
+    stamp_ns: int
+    name: str
+    lines: dict[str, LineEstimate]
+    segmentation: VegetationResult
+    odometry_step: NDArray[np.float64] | None
+
+    @property
+    def line(self) -> LineEstimate:
+        """The estimate of the first method."""
+        return next(iter(self.lines.values()))
+
+
+@dataclass
+class CropLineRunner:
+    """Iterate :meth:`run` over frames for :class:`FrameLines`.
+
+    Args:
+        config: vegetation, ransac, particle_filter and mount sections are used.
+        methods: ``"ransac"`` and / or ``"pf"`` (both share one segmentation per frame).
+    """
+
     config: AgrivisionConfig
-    method: LineMethod = "pf"
-    topics: LineTopics = LineTopics()
-    camera: PinholeCamera | None = None
-    skipped: list[tuple[int, int, str]] = field(default_factory=list)
+    methods: tuple[str, ...] = ("pf",)
+    skipped: list[SkippedFrame] = field(default_factory=list)
 
     def __post_init__(self) -> None:
-        if self.method not in ("ransac", "pf"):
-            raise AgrivisionError(f"method: expected 'ransac' or 'pf', got '{self.method}'")
+        if not self.methods or any(m not in LINE_METHODS for m in self.methods):
+            raise ConfigError(f"method: expected 'ransac' or 'pf', got {', '.join(self.methods) or 'none'}")
 
-    def __iter__(self) -> Iterator[FrameLines]:
-        self.skipped.clear()
-        seg_cfg = self.config.vegetation
-        vegetation = VegetationPipeline(seg_cfg)
-        main_topic = self.topics.rgb if seg_cfg.method == "exg" else self.topics.nir
-        frames = list(iter_frames(self.bag, main_topic, camera_info_topic=None if self.camera
-                                  else self.topics.camera_info))
-        depth: list[ImageMsg] = []
-        if seg_cfg.method == "nird":
-            with BagReader(self.bag) as reader:
-                depth = [m for m in reader.messages(self.topics.depth) if isinstance(m, ImageMsg)]
+    @property
+    def roles(self) -> tuple[str, ...]:
+        """Image roles the configured vegetation method needs (the first is the primary)."""
+        return METHOD_ROLES[self.config.vegetation.method]
+
+    def source(self, path: str | os.PathLike[str], camera: PinholeCamera | None = None) -> FrameSource:
+        """The frame source this runner reads: the vegetation method's images, the CameraInfo
+        of the first (or ``camera``), and wheel odometry for the particle filter."""
+        primary = self.roles[0]
+        return frame_source(path, self.roles, self.config.topics, self.config.sync,
+                            cameras={primary: camera} if camera is not None else None,
+                            camera_info_roles=(primary,), odometry="pf" in self.methods)
+
+    def run(self, frames: Iterable[Frame]) -> Iterator[FrameLines]:
+        """Crop lines per usable frame; unusable frames go to :attr:`skipped`."""
+        self.skipped = []
+        vegetation = VegetationPipeline(self.config.vegetation)
         pf = CascadedParticleFilter(self.config.particle_filter, vegetation.grid)
-        steps = (odometry_steps(self.bag, self.topics.odom,
-                                np.array([f.timestamp_ns for f in frames], dtype=np.int64))
-                 if self.method == "pf" else [None] * len(frames))
-        by_stamp = {m.timestamp_ns: m for m in depth}
-        for k, frame in enumerate(frames):
-            camera = self.camera or frame.camera
+        carried: SE3 | None = None  # odometry since the last frame the filter saw
+        for frame in frames:
+            if frame.motion is not None:
+                carried = frame.motion if carried is None else carried @ frame.motion
             try:
-                if camera is None:
-                    raise CalibrationError("no camera model (CameraInfo topic or calibration file)")
-                inputs: dict[str, object] = {"camera": camera}
-                if seg_cfg.method == "exg":
-                    inputs["rgb"] = frame.image
-                else:
-                    inputs["nir"] = frame.image
-                if seg_cfg.method == "nird":
-                    if frame.timestamp_ns not in by_stamp:
-                        raise AgrivisionError(f"no depth image stamped {frame.timestamp_ns} ns")
-                    inputs["depth"] = by_stamp[frame.timestamp_ns].depth_metres()
-                else:
-                    inputs["ground_from_optical"] = self._flat_ground_pose()
-                seg = vegetation.run(**inputs)  # type: ignore[arg-type]
+                seg = vegetation.run(**self._inputs(frame))
             except AgrivisionError as err:
-                self.skipped.append((k, frame.timestamp_ns, " ".join(str(err).split())))
+                self.skipped.append(SkippedFrame(frame.index, frame.stamp_ns, frame.name,
+                                                 " ".join(str(err).split())))
                 continue
-            if self.method == "ransac":
-                pattern = detect_rows_ransac(seg.points, self.config.ransac, rng=seg_cfg.seed + k)
-                if pattern is None:
-                    yield FrameLines(k, frame.timestamp_ns, np.nan, np.nan, np.nan, np.nan, np.nan, False, seg)
-                    continue
-                yield FrameLines(k, frame.timestamp_ns, pattern.r, pattern.theta, pattern.d,
-                                 pattern.heading_deviation_rad, pattern.lateral_offset_m, True, seg)
-            else:
-                est = pf.update(seg.binary, seg.seen, steps[k])
-                yield FrameLines(k, frame.timestamp_ns, est.r, est.theta, est.d, est.heading_deviation_rad,
-                                 est.lateral_offset_m, est.valid and not est.coasted, seg)
+            step = None if carried is None else np.array([carried.translation[0], carried.translation[1],
+                                                          carried.rpy[2]])
+            carried = None
+            lines: dict[str, LineEstimate] = {}
+            for method in self.methods:
+                t0 = time.perf_counter()
+                if method == "ransac":
+                    pattern = detect_rows_ransac(seg.points, self.config.ransac,
+                                                 rng=self.config.vegetation.seed + frame.index)
+                    ms = 1000 * (time.perf_counter() - t0)
+                    lines[method] = LineEstimate.none(ms) if pattern is None else LineEstimate(
+                        pattern.r, pattern.theta, pattern.d, pattern.heading_deviation_rad,
+                        pattern.lateral_offset_m, True, ms)
+                else:
+                    est = pf.update(seg.binary, seg.seen, step)
+                    lines[method] = LineEstimate(est.r, est.theta, est.d, est.heading_deviation_rad,
+                                                 est.lateral_offset_m, est.valid and not est.coasted,
+                                                 1000 * (time.perf_counter() - t0))
+            yield FrameLines(frame.index, frame.stamp_ns, frame.name, lines, seg, step)
 
-    def _flat_ground_pose(self) -> SE3:
-        """``T_ground_optical`` of the configured mount over flat ground (cameras without depth);
-        the grid is then in the base's ground frame, with depth in the estimated plane's."""
-        pose: SE3 = self.config.mount.to_mount().base_from_optical
-        return pose
+    def _inputs(self, frame: Frame) -> dict[str, object]:
+        method = self.config.vegetation.method
+        primary = self.roles[0]
+        camera = frame.camera(primary)
+        if camera is None:
+            raise CalibrationError(f"no camera model for the {primary} images (a CameraInfo topic or a "
+                                   "calibration file)")
+        inputs: dict[str, object] = {"camera": camera}
+        for role in self.roles:
+            inputs[role] = frame.image(role)
+        if method != "nird":  # no depth: the configured mount over flat ground
+            inputs.pop("depth", None)
+            inputs["ground_from_optical"] = self.config.mount.to_mount().base_from_optical
+        return inputs
+
+
+__all__ = ["CropLineRunner", "FrameLines", "LineEstimate", "LINE_METHODS", "METHOD_ROLES", "LineMethod"]

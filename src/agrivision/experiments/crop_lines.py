@@ -12,30 +12,30 @@ from __future__ import annotations
 
 import math
 import statistics
-import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from agrivision.config import AgrivisionConfig, CameraConfig, MountConfig
-from agrivision.croplines.particle import CascadedParticleFilter, ParticleFilterConfig
-from agrivision.croplines.ransac import RansacConfig, detect_rows_ransac
-from agrivision.croplines.runner import odometry_steps
-from agrivision.croplines.vegetation import VegetationConfig, VegetationPipeline
+from agrivision.config import (
+    AgrivisionConfig,
+    CameraConfig,
+    MountConfig,
+    ParticleFilterConfig,
+    RansacConfig,
+    VegetationConfig,
+)
+from agrivision.croplines.runner import CropLineRunner
 from agrivision.errors import ConfigError
+from agrivision.evaluation.detection import D_TOL_FRACTION, R_TOL_M, THETA_TOL_DEG, detection_rates, line_hits
 from agrivision.experiments.common import check_output, simulate, write_results
-from agrivision.io import episode as layout
-from agrivision.io.bags import BagReader, ImageMsg
 from agrivision.io.episode import read_truth_poses
 from agrivision.sim.episode import EpisodeSpec, default_camera
 from agrivision.sim.presets import get_preset
 
 CROPS = ("carrot", "onion", "radish", "unstructured")
 SEGMENTATIONS = ("nird", "nir")
-#: Detection tolerances (the issue's definition).
-THETA_TOL_DEG, R_TOL_M, D_TOL_FRACTION = 2.0, 0.05, 0.10
 #: Frames per crop: quick / full. Seed 4 ran ten repeated runs per dataset; we run one drive.
 QUICK_FRAMES, FULL_FRAMES = 12, 60
 #: Seed 4's camera setup (ours where the paper is silent): 0.8 m high, 45 deg down, wide lens.
@@ -59,20 +59,6 @@ def _truth(folder: Path) -> tuple[np.ndarray, np.ndarray]:
     return -poses.lateral_offset_m, math.pi / 2 - poses.heading_deviation_rad
 
 
-def _hits(r: float, theta: float, d: float, r_true: float, theta_true: float, d_true: float
-          ) -> dict[str, bool]:
-    dtheta = abs(math.degrees((theta - theta_true + math.pi / 2) % math.pi - math.pi / 2))
-    hit = {"theta": bool(np.isfinite(theta) and dtheta < THETA_TOL_DEG),
-           "r": bool(np.isfinite(r) and abs(r - r_true) < R_TOL_M),
-           "d": bool(np.isfinite(d) and abs(d - d_true) < D_TOL_FRACTION * d_true)}
-    hit["all"] = all(hit.values())
-    return hit
-
-
-def _rates(hits: list[dict[str, bool]]) -> dict[str, float]:
-    return {k: 100.0 * float(np.mean([h[k] for h in hits])) for k in ("r", "theta", "d", "all")}
-
-
 def run(out: str | Path, quick: bool = False, seed: int = 0, crops: tuple[str, ...] = CROPS,
         frames: int | None = None) -> Iterator[str]:
     """Run Table 1 into ``out``; yields progress lines; writes metrics.json.
@@ -86,9 +72,7 @@ def run(out: str | Path, quick: bool = False, seed: int = 0, crops: tuple[str, .
     frames = frames or (QUICK_FRAMES if quick else FULL_FRAMES)
     camera = default_camera(config)
     pf_config = ParticleFilterConfig(seed=seed)
-    # Lines closer than the particle filter's minimum spacing eps_max are one row: the skeleton
-    # of a 16 cm wide row carries several parallel lines a few cm apart.
-    ransac_config = RansacConfig(merge_r_tol_m=pf_config.eps_max_m)
+    ransac_config = RansacConfig()  # merge_r_tol_m: the particle filter's eps_max_m (config.py)
     rates: dict[str, Any] = {}
     rates_nir: dict[str, Any] = {}
     timings: dict[str, list[float]] = {"segmentation": [], "ransac": [], "pf": []}
@@ -96,33 +80,26 @@ def run(out: str | Path, quick: bool = False, seed: int = 0, crops: tuple[str, .
         folder = simulate(out, crop, EpisodeSpec(preset=crop, frames=frames, seed=seed), config)
         d_true = get_preset(crop).field.lane_spacing_m
         r_true, theta_true = _truth(folder)
-        with BagReader(folder / layout.BAG_DIR) as bag:
-            topics = EpisodeSpec().topics
-            nir = [m for m in bag.messages(topics.nir) if isinstance(m, ImageMsg)]
-            depth = [m.image for m in bag.messages(topics.depth) if isinstance(m, ImageMsg)]
-        steps = odometry_steps(folder / layout.BAG_DIR, EpisodeSpec().topics.odom,
-                               np.array([m.timestamp_ns for m in nir]))
         for method in SEGMENTATIONS:
-            vegetation = VegetationPipeline(VegetationConfig(method=method, seed=seed))
-            pf = CascadedParticleFilter(pf_config, vegetation.grid)
+            cfg = config.model_copy(update={"vegetation": VegetationConfig(method=method, seed=seed),
+                                            "ransac": ransac_config, "particle_filter": pf_config})
+            runner = CropLineRunner(cfg, methods=("ransac", "pf"))
             hits: dict[str, list[dict[str, bool]]] = {"ransac": [], "pf": []}
-            for k, (image, dep) in enumerate(zip(nir, depth, strict=True)):
-                seg = vegetation.run(nir=image.image, depth=dep, camera=camera)
-                t0 = time.perf_counter()
-                pattern = detect_rows_ransac(seg.points, ransac_config, rng=seed + k)
-                t1 = time.perf_counter()
-                est = pf.update(seg.binary, seg.seen, steps[k])
-                t2 = time.perf_counter()
+            source = runner.source(folder, camera)
+            for result in runner.run(source):
                 if method == "nird":
-                    timings["segmentation"].append(seg.timings_ms["total"])
-                    timings["ransac"].append(1000 * (t1 - t0))
-                    timings["pf"].append(1000 * (t2 - t1))
-                truth = (float(r_true[k]), float(theta_true[k]), d_true)
-                hits["ransac"].append(_hits(pattern.r, pattern.theta, pattern.d, *truth) if pattern
-                                      else {"r": False, "theta": False, "d": False, "all": False})
-                hits["pf"].append(_hits(est.r, est.theta, est.d, *truth))
+                    timings["segmentation"].append(result.segmentation.timings_ms["total"])
+                    timings["ransac"].append(result.lines["ransac"].ms)
+                    timings["pf"].append(result.lines["pf"].ms)
+                truth = (float(r_true[result.index]), float(theta_true[result.index]), d_true)
+                for name, est in result.lines.items():
+                    hits[name].append(line_hits(est.r, est.theta, est.d, *truth))
+            # A frame the source or the runner could not use counts as missed by both methods.
+            missed = len(source.skipped) + len(runner.skipped)
+            for name in hits:
+                hits[name] += [dict.fromkeys(("r", "theta", "d", "all"), False)] * missed
             target = rates if method == "nird" else rates_nir
-            target[crop] = {name: _rates(h) for name, h in hits.items()}
+            target[crop] = {name: detection_rates(h) for name, h in hits.items()}
             yield (f"{crop} {method}: RANSAC all {target[crop]['ransac']['all']:.0f} %, "
                    f"PF all {target[crop]['pf']['all']:.0f} % over {frames} frames")
     metrics = {

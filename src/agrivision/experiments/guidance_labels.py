@@ -28,7 +28,7 @@ from agrivision.experiments.label_quality import field_model
 from agrivision.io import episode as layout
 from agrivision.io.rowmap import read_rowmap
 from agrivision.rowfollow.guidance import GuidanceEstimate, GuidanceEstimator
-from agrivision.rowfollow.labelling import LabelRun
+from agrivision.rowfollow.labelling import LabelRunner
 from agrivision.sim.episode import EpisodeSpec, default_camera, default_mount
 
 QUICK_FRAMES, FULL_FRAMES = 12, 60
@@ -87,7 +87,7 @@ def run(out: str | Path, quick: bool = False, seed: int = 0) -> Iterator[str]:
     model = field_model(config)
     folder = simulate(out, "slalom", EpisodeSpec(preset=PRESET, frames=frames, seed=seed), config)
     truth = episode_truth(folder, config, model)
-    labels = list(LabelRun(folder / layout.BAG_DIR, read_rowmap(folder / layout.ROWMAP_FILE), config))
+    labels = LabelRunner(config, read_rowmap(folder / layout.ROWMAP_FILE)).label(folder)
     if len(labels) != len(truth.reference):
         raise AgrivisionError(f"{len(truth.reference) - len(labels)} frames of the simulated drive "
                               "could not be labelled")

@@ -33,7 +33,7 @@ from agrivision.io import episode as layout
 from agrivision.io.masks import overlay, write_image
 from agrivision.io.rowmap import read_rowmap
 from agrivision.rowfollow.fieldmodel import FieldModel
-from agrivision.rowfollow.labelling import Attitude, FrameLabel, LabelRun
+from agrivision.rowfollow.labelling import Attitude, FrameLabel, LabelRunner
 from agrivision.sim.episode import EpisodeSpec
 
 #: Frames per drive: quick runs / paper-sized runs (seed 1 tests on 46 frames).
@@ -85,10 +85,11 @@ def run(out: str | Path, quick: bool = False, seed: int = 0) -> Iterator[str]:
             variants["with_gnss_smoothed_imu"] = (smoothed, True, "imu")
         metrics[name] = {}
         for variant, (cfg, use_gnss, attitude) in variants.items():
-            run_ = LabelRun(folder / layout.BAG_DIR, rowmap, cfg, use_gnss=use_gnss, attitude=attitude)
-            labels = list(run_)
+            runner = LabelRunner(cfg, rowmap, use_gnss=use_gnss, attitude=attitude)
+            source = runner.source(folder)
+            labels = list(runner.run(source))
             metrics[name][variant] = {**_score(labels, truth.reference, truth.visible),
-                                      "skipped": len(run_.skipped)}
+                                      "skipped": len(runner.skipped) + len(source.skipped)}
             k = len(labels) // 2
             write_image(out / f"{name}_{variant}_frame{labels[k].index:03d}.png",
                         np.concatenate([overlay(labels[k].image, labels[k].mask),

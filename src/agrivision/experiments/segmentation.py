@@ -37,7 +37,7 @@ from agrivision.io.masks import write_image, write_mask_png
 from agrivision.io.rowmap import read_rowmap
 from agrivision.learn.data import SegmentationDataset, resize_mask, split_train_val
 from agrivision.learn.train import TrainConfig, load_checkpoint, predict, train
-from agrivision.rowfollow.labelling import LabelRun
+from agrivision.rowfollow.labelling import LabelRunner
 from agrivision.sim.episode import EpisodeSpec
 
 PRESET = "strawberry-slalom"
@@ -103,9 +103,8 @@ def prepare(out: Path, quick: bool, seed: int, frames: tuple[int, int] | None = 
         folder = simulate(out, f"train_{name}", spec, config)
         truth = episode_truth(folder, config, rows_model)
         rowmap = read_rowmap(folder / layout.ROWMAP_FILE)
-        auto = {lab.index: lab.mask for lab in LabelRun(folder / layout.BAG_DIR, rowmap, config)}
-        blind = {lab.index: lab.mask for lab in LabelRun(folder / layout.BAG_DIR, rowmap, config,
-                                                         use_gnss=False)}
+        auto = {lab.index: lab.mask for lab in LabelRunner(config, rowmap).label(folder)}
+        blind = {lab.index: lab.mask for lab in LabelRunner(config, rowmap, use_gnss=False).label(folder)}
         for k, image in enumerate(_frames(folder)):
             if k not in auto:
                 continue

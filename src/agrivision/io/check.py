@@ -1,7 +1,7 @@
 """Validate a bag before a pipeline runs on it: decode every message, check image sizes.
 
-Used by ``agrivision info BAG --check``. It reads through :class:`~agrivision.io.bags.BagReader`
-and :func:`~agrivision.io.frames.iter_frames`, so it checks exactly what the pipelines will see.
+Used by ``agrivision info BAG --check``. It reads through :class:`~agrivision.io.bags.BagReader`,
+the reader under every frame source, so it checks what the pipelines will see.
 """
 
 from __future__ import annotations
@@ -10,9 +10,8 @@ import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from agrivision.errors import BagError
-from agrivision.io.bags import COMPRESSED_IMAGE, IMAGE, BagReader
-from agrivision.io.frames import iter_frames
+from agrivision.errors import BagError, CalibrationError
+from agrivision.io.bags import COMPRESSED_IMAGE, IMAGE, BagReader, CameraInfoMsg, ImageMsg
 
 
 @dataclass(frozen=True)
@@ -33,8 +32,7 @@ def check_bag(path: str | os.PathLike[str], topics: Sequence[str] | None = None,
     """Decode every message of ``topics`` (all supported topics when None).
 
     With ``camera_info_topic``, every Image / CompressedImage topic among them is also read
-    through :func:`iter_frames` with that CameraInfo, which raises when an image's size
-    differs from it.
+    compared with the latest CameraInfo before it (the first one for earlier images).
 
     Raises:
         TopicNotFoundError: a topic is not in the bag.
@@ -54,7 +52,18 @@ def check_bag(path: str | os.PathLike[str], topics: Sequence[str] | None = None,
     if camera_info_topic is not None:
         if not image_topics:
             raise BagError(f"{path}: --camera-info given but no image topic selected")
-        for topic in image_topics:
-            it = iter_frames(path, topic, camera_info_topic=camera_info_topic, strict=True)
-            frames[topic] = sum(1 for _ in it)
+        with BagReader(path) as bag:
+            info = bag.read_camera_info(camera_info_topic)
+            for rec in bag.messages([*image_topics, camera_info_topic]):
+                if isinstance(rec, CameraInfoMsg):
+                    info = rec
+                    continue
+                assert isinstance(rec, ImageMsg)
+                cam = info.camera
+                if rec.width != cam.width or rec.height != cam.height:
+                    raise CalibrationError(
+                        f"{bag.path}: image topic '{rec.topic}' at {rec.timestamp_ns} ns is "
+                        f"{rec.width}x{rec.height} px but camera_info topic '{camera_info_topic}' says "
+                        f"{cam.width}x{cam.height} px")
+                frames[rec.topic] = frames.get(rec.topic, 0) + 1
     return BagCheck(messages=counts, frames_checked=frames)

@@ -46,6 +46,9 @@ FOOTPRINT_CLASS_DIR = "footprint_class"
 FOOTPRINT_STRIP_DIR = "footprint_strip"
 MASK_KINDS = (CLASS_DIR, INSTANCE_DIR, STRIP_DIR, FOOTPRINT_CLASS_DIR, FOOTPRINT_STRIP_DIR)
 PREVIEW_FILE = "preview.png"
+CONFIG_FILE = "config.yaml"
+#: Everything an episode folder holds (what ``sim field --overwrite`` may replace).
+EPISODE_ENTRIES = (BAG_DIR, ROWMAP_FILE, SCENE_FILE, CONFIG_FILE, TRUTH_DIR, PREVIEW_FILE)
 
 #: Columns of ``ground_truth/poses.csv``: frame index, image header stamp (ns), base pose in the
 #: field frame (m, rad, quaternion x y z w), base origin in WGS84 (deg, m), followed row,

@@ -1,45 +1,34 @@
-"""Offline runner of seed 1's automatic labelling over a recorded drive.
+"""The automatic-labelling runner (Bakken et al. 2021 Sec. III-A): frames in, label masks out.
 
-Reads images, CameraInfo, GNSS fixes and headings (and optionally an IMU) from a bag, poses
-each image by interpolation, places the field model on the local row of the row map and
-projects it. Frames that cannot be labelled (no pose within the sync limit, no row within
-reach) are skipped and listed with the reason; the batch goes on.
+Each frame arrives posed by the frame source from dual-antenna RTK GNSS (the base track in the
+row map's ENU frame, lever arm removed) and, with ``attitude="imu"``, with the IMU's roll and
+pitch. The field model is placed on the local row of the row map and projected into the image.
+Frames that cannot be labelled (no row within reach, a camera of another size) are listed in
+:attr:`LabelRunner.skipped`; the batch goes on. ``agrivision label`` and the Table I / II
+experiments run this runner.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+import os
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
 
 from agrivision.config import AgrivisionConfig
-from agrivision.errors import AgrivisionError, CalibrationError, SyncError
-from agrivision.geometry import Mount, PinholeCamera, rpy_to_matrix
-from agrivision.geometry.transforms import matrix_to_rpy, quat_to_matrix
-from agrivision.io.bags import BagReader, GnssFix, ImuSample
-from agrivision.io.frames import iter_frames
+from agrivision.errors import AgrivisionError, CalibrationError, ConfigError
+from agrivision.geometry import Mount, rpy_to_matrix
+from agrivision.geometry.camera import PinholeCamera
+from agrivision.geometry.transforms import SE3, matrix_to_rpy
 from agrivision.io.rowmap import RowMap
-from agrivision.io.sync import Trajectory, pose_at_ns
 from agrivision.rowfollow.fieldmodel import FieldModel, fit_local_row
 from agrivision.rowfollow.labels import LabelProjector
-from agrivision.sources.poses import gnss_base_track, imu_attitude_track
+from agrivision.sources.frames import Frame, FrameSource, PoseSpec, SkippedFrame, frame_source
 
 Attitude = Literal["none", "imu"]
-
-
-@dataclass(frozen=True)
-class LabelTopics:
-    """Bag topics read by the labeller (defaults: the simulator's / RealSense names)."""
-
-    image: str = "/camera/color/image_raw"
-    camera_info: str | None = "/camera/color/camera_info"
-    gnss: str = "/gnss/fix"
-    heading: str = "/gnss/heading"
-    imu: str = "/imu/data"
 
 
 @dataclass
@@ -47,8 +36,9 @@ class FrameLabel:
     """The label of one image and the pose it was projected with.
 
     Attributes:
-        index: image index in the bag (0-based, all images counted).
+        index: image index in the source (0-based, all images counted).
         stamp_ns: image stamp.
+        name: frame name (``NNNNNN`` for bags, the file stem for folders).
         mask: ``(H, W)`` uint8 labels.
         image: the image (RGB) for overlays.
         lateral_offset_m, heading_deviation_rad: robot relative to the local row (the label
@@ -60,6 +50,7 @@ class FrameLabel:
 
     index: int
     stamp_ns: int
+    name: str
     mask: NDArray[np.uint8]
     image: NDArray[np.uint8]
     lateral_offset_m: float
@@ -70,64 +61,76 @@ class FrameLabel:
     row_id: int
 
 
-@dataclass
-class LabelRun:
-    """Iterate it for :class:`FrameLabel`; ``skipped`` lists ``(index, stamp_ns, reason)``."""
+def gnss_pose_spec(config: AgrivisionConfig, rowmap: RowMap) -> PoseSpec:
+    """The frame source's GNSS pose for labelling on ``rowmap`` (topics and GNSS set-up from the
+    configuration)."""
+    if rowmap.origin is None:
+        raise ConfigError("row map has no WGS84 origin: GNSS fixes cannot be placed on it")
+    gnss = config.gnss
+    return PoseSpec(gnss_topic=config.topics.gnss, heading_topic=config.topics.heading,
+                    origin=rowmap.origin, lever_arm_m=gnss.lever_arm_m,
+                    antenna_yaw_rad=float(np.radians(gnss.antenna_yaw_deg)),
+                    smoothing_window_s=gnss.smoothing_window_s)
 
-    bag: Path
-    rowmap: RowMap | None
+
+@dataclass
+class LabelRunner:
+    """Iterate :meth:`run` over posed frames for :class:`FrameLabel`.
+
+    Args:
+        config: mount, field model and GNSS lever arm are used.
+        rowmap: the surveyed rows (None only with ``use_gnss=False``).
+        use_gnss: False: assume perfect alignment with the row (the paper's ablation).
+        attitude: ``"imu"``: project with the IMU roll / pitch relative to the surveyed ground.
+    """
+
     config: AgrivisionConfig
-    topics: LabelTopics = LabelTopics()
+    rowmap: RowMap | None
     use_gnss: bool = True
     attitude: Attitude = "none"
-    camera: PinholeCamera | None = None
-    skipped: list[tuple[int, int, str]] = field(default_factory=list)
+    skipped: list[SkippedFrame] = field(default_factory=list)
+
+    #: The image role read.
+    roles: tuple[str, ...] = ("rgb",)
 
     def __post_init__(self) -> None:
         if self.use_gnss and self.rowmap is None:
-            raise AgrivisionError("labels with GNSS need a row map (--rowmap)")
+            raise ConfigError("labels with GNSS need a row map (--rowmap)")
         if self.attitude not in ("none", "imu"):
-            raise AgrivisionError(f"attitude: expected 'none' or 'imu', got '{self.attitude}'")
-        if self.camera is None and self.topics.camera_info is None:
-            raise CalibrationError("labels need a camera: a CameraInfo topic or a calibration file")
+            raise ConfigError(f"attitude: expected 'none' or 'imu', got '{self.attitude}'")
 
     def _mount(self) -> Mount:
         return self.config.mount.to_mount()
 
-    def __iter__(self) -> Iterator[FrameLabel]:
-        self.skipped.clear()
-        cfg = self.config
-        gap = cfg.sync.max_gap_s
-        track = attitude = None
-        if self.use_gnss:
-            assert self.rowmap is not None
-            with BagReader(self.bag) as bag:
-                fixes = [m for m in bag.messages(self.topics.gnss) if isinstance(m, GnssFix)]
-                heads = [m for m in bag.messages(self.topics.heading) if isinstance(m, ImuSample)]
-                imu = ([m for m in bag.messages(self.topics.imu) if isinstance(m, ImuSample)]
-                       if self.attitude == "imu" else [])
-            if self.rowmap.origin is None:
-                raise AgrivisionError("row map has no WGS84 origin: GNSS fixes cannot be placed on it")
-            track, dropped = gnss_base_track(fixes, heads, self.rowmap.origin, cfg.gnss.lever_arm_m,
-                                             gap, np.radians(cfg.gnss.antenna_yaw_deg),
-                                             cfg.gnss.smoothing_window_s)
-            if self.attitude == "imu":
-                attitude = imu_attitude_track(imu)
-        frames = iter_frames(self.bag, self.topics.image,
-                             camera_info_topic=None if self.camera else self.topics.camera_info)
+    def source(self, path: str | os.PathLike[str], camera: PinholeCamera | None = None) -> FrameSource:
+        """The frame source this runner reads: RGB images with their CameraInfo (or ``camera``),
+        posed by GNSS on the row map, with the IMU attitude for ``attitude="imu"``."""
+        pose = gnss_pose_spec(self.config, self.rowmap) if self.use_gnss and self.rowmap else None
+        return frame_source(path, self.roles, self.config.topics, self.config.sync,
+                            cameras={"rgb": camera} if camera is not None else None,
+                            camera_info_roles=self.roles, pose=pose, imu=self.attitude == "imu")
+
+    def label(self, path: str | os.PathLike[str], camera: PinholeCamera | None = None) -> list[FrameLabel]:
+        """Every label of a bag / episode / folder (:meth:`source` then :meth:`run`)."""
+        return list(self.run(self.source(path, camera)))
+
+    def run(self, frames: Iterable[Frame]) -> Iterator[FrameLabel]:
+        """Labels per frame; frames that cannot be labelled go to :attr:`skipped`."""
+        self.skipped = []
         projector: LabelProjector | None = None
-        for index, frame in enumerate(frames):
-            camera = self.camera or frame.camera
-            assert camera is not None
-            camera.check_image(frame.image, f"{self.bag}: topic '{self.topics.image}'")
-            if projector is None or projector.camera != camera:
-                projector = LabelProjector(camera, self._mount(), self._model(None))
+        for frame in frames:
             try:
-                label = self._label(index, frame.timestamp_ns, frame.image, projector, track, attitude, gap)
-            except (SyncError, AgrivisionError) as err:
-                self.skipped.append((index, frame.timestamp_ns, " ".join(str(err).split())))
-                continue
-            yield label
+                camera = frame.camera("rgb")
+                if camera is None:
+                    raise CalibrationError("labels need a camera: a CameraInfo topic or a calibration file")
+                image = frame.image("rgb")
+                camera.check_image(image, f"frame {frame.name}")
+                if projector is None or projector.camera != camera:
+                    projector = LabelProjector(camera, self._mount(), self._model(None))
+                yield self._label(frame, image, projector)
+            except AgrivisionError as err:
+                self.skipped.append(SkippedFrame(frame.index, frame.stamp_ns, frame.name,
+                                                 " ".join(str(err).split())))
 
     def _model(self, crop_width_m: float | None) -> FieldModel:
         fm = self.config.field_model
@@ -135,21 +138,20 @@ class LabelRun:
                    else fm.lane_spacing_m)
         return FieldModel(spacing, crop_width_m or fm.crop_width_m, fm.extent_m, fm.crop_rows, fm.lanes)
 
-    def _label(self, index: int, stamp: int, image: NDArray[np.uint8], projector: LabelProjector,
-               track: Trajectory | None,
-               attitude: tuple[NDArray[np.int64], NDArray[np.float64]] | None,
-               gap: float) -> FrameLabel:
-        if track is None:
+    def _label(self, frame: Frame, image: NDArray[np.uint8], projector: LabelProjector) -> FrameLabel:
+        if not self.use_gnss:
             mask = projector.project()
-            return FrameLabel(index, stamp, mask, image, 0.0, 0.0, 0.0, 0.0, "none", -1)
-        pos, quat, ok = pose_at_ns(track, [stamp], gap)
-        if not ok[0]:
-            raise SyncError(f"no GNSS pose within {gap} s of the image (gap or outside the drive)")
-        xy = pos[0, :2]
-        yaw = float(matrix_to_rpy(quat_to_matrix(quat[0]))[2])
-        world_attitude = None
-        if attitude is not None:
-            world_attitude = self._imu_attitude(attitude, stamp, gap)
+            return FrameLabel(frame.index, frame.stamp_ns, frame.name, mask, image, 0.0, 0.0, 0.0, 0.0,
+                              "none", -1)
+        pose: SE3 | None = frame.pose
+        if pose is None:
+            raise ConfigError("labels with GNSS need posed frames (a GNSS pose source)")
+        xy = pose.translation[:2].copy()
+        yaw = float(pose.rpy[2])
+        world_attitude = frame.attitude
+        if self.attitude == "imu":
+            if world_attitude is None:
+                raise ConfigError("attitude 'imu' needs frames with an IMU attitude (an IMU topic)")
             # The track removed the lever arm with the yaw alone; with the IMU's roll and pitch
             # the antenna's true offset is R(roll, pitch, yaw) @ arm.
             arm = np.asarray(self.config.gnss.lever_arm_m, dtype=np.float64)
@@ -158,22 +160,12 @@ class LabelRun:
         local = fit_local_row(self.rowmap, xy, yaw, self.config.field_model.fit_window_m)
         offset, deviation = local.robot_pose(xy, yaw)
         roll = pitch = 0.0
-        if world_attitude is not None:
+        if self.attitude == "imu" and world_attitude is not None:
             roll, pitch = self._relative_attitude(world_attitude, xy, yaw, local.direction)
         projector.model = self._model(local.crop_width_m)
         mask = projector.project(offset, deviation, roll, pitch)
-        return FrameLabel(index, stamp, mask, image, offset, deviation, roll, pitch, "gnss", local.row_id)
-
-    @staticmethod
-    def _imu_attitude(attitude: tuple[NDArray[np.int64], NDArray[np.float64]], stamp: int,
-                      gap: float) -> tuple[float, float]:
-        """World roll and pitch (rad) of the base at ``stamp``, interpolated from the IMU."""
-        t, rp = attitude
-        i = int(np.searchsorted(t, stamp))
-        exact = i < len(t) and t[i] == stamp
-        if not exact and (i == 0 or i == len(t) or t[i] - t[i - 1] > gap * 1e9):
-            raise SyncError(f"no IMU attitude within {gap} s on both sides of the image")
-        return float(np.interp(stamp, t, rp[:, 0])), float(np.interp(stamp, t, rp[:, 1]))
+        return FrameLabel(frame.index, frame.stamp_ns, frame.name, mask, image, offset, deviation, roll,
+                          pitch, "gnss", local.row_id)
 
     def _relative_attitude(self, world_attitude: tuple[float, float], xy: NDArray[np.float64],
                            yaw: float, row_dir: NDArray[np.float64]) -> tuple[float, float]:

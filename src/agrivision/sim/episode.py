@@ -126,14 +126,23 @@ def _stream(seed: int, name: str) -> np.random.Generator:
 
 
 def prepare_output(out_dir: Path, overwrite: bool) -> None:
-    """Create ``out_dir``; refuse a non-empty one unless ``overwrite`` (then it is emptied)."""
+    """Create ``out_dir``; refuse a non-empty one unless ``overwrite``, which removes only the
+    entries of an episode layout (:mod:`agrivision.io.episode`) and keeps every other file."""
     if out_dir.exists() and not out_dir.is_dir():
         raise ConfigError(f"{out_dir}: output path exists and is not a folder")
     if out_dir.is_dir() and any(out_dir.iterdir()):
         if not overwrite:
             raise ConfigError(f"{out_dir}: output folder exists and is not empty (use --overwrite)")
-        shutil.rmtree(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+        for name in layout.EPISODE_ENTRIES:
+            entry = out_dir / name
+            if entry.is_dir() and not entry.is_symlink():
+                shutil.rmtree(entry)
+            elif entry.exists() or entry.is_symlink():
+                entry.unlink()
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ConfigError(f"{out_dir}: cannot create the output folder ({err.strerror})") from err
 
 
 def simulate_episode(

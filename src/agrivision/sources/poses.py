@@ -1,4 +1,12 @@
-"""Robot pose from dual-antenna RTK GNSS (seed 1 Sec. III-A), and base attitude from an IMU.
+"""Pose sources of a frame source: pose topics, dual-antenna RTK GNSS, IMU attitude.
+
+* :func:`read_pose_topic`: an Odometry / PoseStamped / PoseWithCovarianceStamped topic as a
+  :class:`~agrivision.io.sync.Trajectory` (the robot pose, or wheel odometry for motion);
+* :func:`gnss_base_track`: robot pose from dual-antenna RTK GNSS (Bakken et al. 2021 Sec. III-A);
+* :func:`imu_orientation_track`: the IMU's world orientation (roll / pitch of the base).
+
+Every source becomes a Trajectory, so the frame source poses every image by one rule
+(:func:`agrivision.io.sync.pose_at`: interpolation within ``max_gap_s``, never extrapolation).
 
 The base track is built at the GNSS fix times: each fix (WGS84) is converted to the row map's
 local ENU frame, the heading of the same instant (dual-antenna yaw, published as an Imu
@@ -8,18 +16,22 @@ posed by interpolation (:func:`agrivision.io.sync.pose_at_ns`), never by extrapo
 
 from __future__ import annotations
 
+import os
 from collections.abc import Sequence
+from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
 
-from agrivision.errors import SyncError
+from agrivision.errors import BagError, DataFormatError, SyncError
 from agrivision.geometry import SE3, LocalENU, remove_lever_arm
 from agrivision.geometry.transforms import matrix_to_rpy, quat_to_matrix
-from agrivision.io.bags import GnssFix, ImuSample
+from agrivision.io.bags import POSE_MSGTYPES, BagReader, GnssFix, ImuSample, PoseSample
 from agrivision.io.sync import Trajectory
 
 FloatArray = NDArray[np.float64]
+#: Associate by header stamps (default) or by bag receive times.
+TimeSource = Literal["header", "receive"]
 
 
 def _yaw_of(quats: FloatArray) -> FloatArray:
@@ -111,11 +123,54 @@ def gnss_base_track(fixes: Sequence[GnssFix], headings: Sequence[ImuSample], ori
                       epoch_ns=epoch), dropped
 
 
-def imu_attitude_track(samples: Sequence[ImuSample]) -> tuple[NDArray[np.int64], FloatArray]:
-    """Stamps ``(N,)`` and ``(N, 2)`` roll, pitch (rad) of Imu orientations (world-referenced)."""
-    usable = [s for s in samples if s.quat_xyzw is not None]
+def imu_orientation_track(samples: Sequence[ImuSample]) -> Trajectory:
+    """World orientations of Imu messages as a trajectory (positions zero; roll and pitch of the
+    base are read from the interpolated orientation)."""
+    usable = [s for s in samples if s.quat_xyzw is not None and np.all(np.isfinite(s.quat_xyzw))]
     if not usable:
         raise SyncError("IMU: no orientation in the Imu messages")
-    t = np.array([s.timestamp_ns for s in usable], dtype=np.int64)
-    roll, pitch, _ = matrix_to_rpy(quat_to_matrix(np.array([s.quat_xyzw for s in usable])))
-    return t, np.stack([roll, pitch], axis=-1)
+    stamps = np.array([s.timestamp_ns for s in usable], dtype=np.int64)
+    order = np.argsort(stamps, kind="stable")
+    keep = order[np.concatenate([[True], np.diff(stamps[order]) > 0])]
+    return Trajectory.from_stamps_ns(stamps[keep], np.zeros((len(keep), 3)),
+                                     np.stack([usable[i].quat_xyzw for i in keep]),
+                                     frame_id="world", child_frame_id=usable[0].frame_id)
+
+
+def read_pose_topic(bag: BagReader, topic: str, *, time_source: TimeSource = "header") -> Trajectory:
+    """The poses of an Odometry / PoseStamped / PoseWithCovarianceStamped topic, sorted by time
+    (samples with an already-seen stamp are dropped).
+
+    Raises:
+        TopicNotFoundError: ``topic`` is not in the bag.
+        BagError: ``topic`` is not a pose topic or has no valid messages.
+        DataFormatError: mixed frame ids, or a non-finite pose when the reader does not skip.
+    """
+    msgtype = bag.msgtype(topic)
+    if msgtype not in POSE_MSGTYPES:
+        raise BagError(f"{bag.path}: topic '{topic}' is {msgtype}; expected a pose topic "
+                       f"({', '.join(POSE_MSGTYPES)})")
+    samples = [r for r in bag.messages([topic]) if isinstance(r, PoseSample)]
+    if not samples:
+        raise BagError(f"{bag.path}: topic '{topic}' has no valid pose messages")
+    frames = {s.frame_id for s in samples}
+    if len(frames) > 1:
+        raise DataFormatError(f"{bag.path}: topic '{topic}' mixes poses in frames {sorted(frames)}; "
+                              "expected one frame_id")
+    stamps = np.array([s.timestamp_ns if time_source == "header" else s.receive_ns for s in samples],
+                      dtype=np.int64)
+    # Header stamps can be out of receive order; equal stamps keep the first sample.
+    order = np.argsort(stamps, kind="stable")
+    keep = np.concatenate([[True], np.diff(stamps[order]) > 0])
+    chosen = order[keep]
+    return Trajectory.from_stamps_ns(stamps[chosen], np.stack([samples[i].position for i in chosen]),
+                                     np.stack([samples[i].quat_xyzw for i in chosen]),
+                                     frame_id=samples[0].frame_id,
+                                     child_frame_id=samples[0].child_frame_id)
+
+
+def trajectory_from_bag(path: str | os.PathLike[str], topic: str, *, skip_invalid: bool = False,
+                        time_source: TimeSource = "header") -> Trajectory:
+    """:func:`read_pose_topic` of a bag file (opened and closed here)."""
+    with BagReader(path, skip_invalid=skip_invalid) as bag:
+        return read_pose_topic(bag, topic, time_source=time_source)

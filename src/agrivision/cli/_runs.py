@@ -1,0 +1,49 @@
+"""What every per-frame command does with its run: skipped frames, dropped readings, the summary."""
+
+from __future__ import annotations
+
+import csv
+import io
+from collections.abc import Iterable
+from itertools import chain
+from pathlib import Path
+
+import typer
+
+from agrivision.errors import ConfigError
+from agrivision.io.runs import RunWriter
+from agrivision.sources.frames import DroppedReading, SkippedFrame
+
+DROPPED_NAME = "dropped.csv"
+
+
+def record_skips(writer: RunWriter, *skipped: Iterable[SkippedFrame],
+                 dropped: Iterable[DroppedReading] = ()) -> list[SkippedFrame]:
+    """List the frames the source and the runner skipped (stderr, and skipped.csv) and the
+    readings that were dropped (dropped.csv); returns the skipped frames in source order.
+
+    A run without any result writes neither table: its folder stays as it was (the command then
+    fails with the first reason)."""
+    frames = sorted(chain(*skipped), key=lambda s: s.index)
+    keep = bool(writer.results)
+    for s in frames:
+        if keep:
+            writer.skip(s.name, s.stamp_ns, s.reason)
+        stamp = "" if s.stamp_ns is None else f", {s.stamp_ns} ns"
+        typer.echo(f"skipped frame {s.index} ({s.name}{stamp}): {s.reason}", err=True)
+    readings = list(dropped)
+    if readings and keep:
+        table = io.StringIO()
+        rows = csv.writer(table, lineterminator="\n")
+        rows.writerow(["source", "stamp_ns", "reason"])
+        rows.writerows([d.source, "" if d.stamp_ns is None else d.stamp_ns, d.reason] for d in readings)
+        writer.write_text(DROPPED_NAME, table.getvalue())
+        typer.echo(f"dropped {len(readings)} readings (invalid messages, unusable GNSS fixes): "
+                   f"see {DROPPED_NAME}", err=True)
+    return frames
+
+
+def no_frame_error(path: Path, skipped: list[SkippedFrame], what: str) -> ConfigError:
+    """The error of a run in which no frame could be used."""
+    first = skipped[0].reason if skipped else "no images"
+    return ConfigError(f"{path}: no frame could be {what} (first reason: {first})")

@@ -1,0 +1,183 @@
+"""`agrivision experiment ...` and `agrivision demo`: the papers' tables and the demo."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from agrivision.cli.app import app, experiment_app
+from agrivision.errors import ConfigError
+
+
+# --------------------------------------------------------------------------- experiments
+def _echo_lines(lines: Any) -> None:
+    for line in lines:
+        typer.echo(line)
+
+
+OutOption = Annotated[Path, typer.Option("--out", "-o", help="Output folder.")]
+QuickOption = Annotated[bool, typer.Option(help="Small images, few frames (a few minutes at most).")]
+SeedOption = Annotated[int, typer.Option(help="Simulation seed (>= 0).")]
+
+
+#: Simulated experiments that take only --out, --quick and --seed: name -> (module, help).
+SIMULATED_EXPERIMENTS = {
+    "label-quality": ("label_quality", "Seed 1 Table I: mIoU of automatic labels vs truth, "
+                      "straight / slalom, with / without GNSS."),
+    "guidance-labels": ("guidance_labels", "Seed 1 Table III without a CNN: yaw / lateral MAE from "
+                        "truth masks and automatic labels."),
+    "crop-lines": ("crop_lines", "Seed 4 Table 1: detection rates of RANSAC and the particle filter "
+                   "on simulated fields."),
+    "semantic-map": ("semantic_map", "Seed 2 Tables III / IV: voxel label histograms refined by the robot's "
+                     "traversal in a simulated greenhouse, vs the true voxel classes."),
+    "stalk-width": ("stalk_width", "Seed 3 width back end: SGBM + ellipses on a simulated sorghum range "
+                    "vs the true diameters at 12 in."),
+}
+
+
+def _register_simulated(name: str, module: str, help_text: str) -> None:
+    def command(out: OutOption, quick: QuickOption = False, seed: SeedOption = 0) -> None:
+        import importlib
+
+        _echo_lines(importlib.import_module(f"agrivision.experiments.{module}").run(
+            out, quick=quick, seed=seed))
+
+    command.__doc__ = help_text
+    experiment_app.command(name)(command)
+
+
+for _name, (_module, _help) in SIMULATED_EXPERIMENTS.items():
+    _register_simulated(_name, _module, _help)
+
+
+ModelOption = Annotated[str | None, typer.Option(
+    help="Network (segnet-resnet50 | lraspp-mobilenetv3 | tiny-unet); default tiny-unet with "
+         "--quick, else segnet-resnet50 (the paper's).")]
+EpochsOption = Annotated[int | None, typer.Option(help="Most training epochs (default: 8 quick, 30 full).")]
+
+
+@experiment_app.command("segmentation")
+def experiment_segmentation(
+    out: OutOption, quick: QuickOption = False, seed: SeedOption = 0,
+    model: ModelOption = None, epochs: EpochsOption = None,
+    labels: Annotated[str, typer.Option(help="Comma-separated label kinds to train on.")]
+    = "auto_labels,gt_labels,without_gnss_labels",
+) -> None:
+    """Seed 1 Table II: CNN trained on automatic labels vs ground truth vs labels without GNSS."""
+    from agrivision.experiments.segmentation import run
+
+    _echo_lines(run(out, quick=quick, seed=seed, model=model, epochs=epochs,
+                    labels=[k.strip() for k in labels.split(",") if k.strip()]))
+
+
+@experiment_app.command("guidance-predicted")
+def experiment_guidance_predicted(
+    out: OutOption, quick: QuickOption = False, seed: SeedOption = 0,
+    model: ModelOption = None, epochs: EpochsOption = None,
+    checkpoint: Annotated[Path | None, typer.Option(
+        help="Use this CNN (e.g. a segmentation run's models/auto_labels/best.pt, same --quick "
+             "and --seed) instead of training one.")] = None,
+) -> None:
+    """Seed 1 Table III 'predicted masks': yaw / lateral MAE from the CNN's masks."""
+    from agrivision.experiments.guidance_predicted import run
+
+    _echo_lines(run(out, quick=quick, seed=seed, model=model, epochs=epochs, checkpoint=checkpoint))
+
+
+@experiment_app.command("closed-loop")
+def experiment_closed_loop(
+    out: OutOption, quick: QuickOption = False, seed: SeedOption = 0,
+    checkpoint: Annotated[Path | None, typer.Option(help="Segment with this trained CNN (best.pt, "
+                                                    "or model.onnx for ONNX Runtime) instead of "
+                                                    "Excess Green + Otsu.")] = None,
+    resize: Annotated[bool, typer.Option(help="Let the CNN take rendered images of another size than "
+                                         "its training images.")] = False,
+    depth_attitude: Annotated[bool, typer.Option(help="Project masks with the roll / pitch of the "
+                                                 "ground plane fitted to the depth image.")] = False,
+) -> None:
+    """Closed-loop row following in the simulator: render, segment, guide, steer, move."""
+    from agrivision.experiments.closed_loop import run
+    from agrivision.learn.data import check_image_size
+
+    segmenter = None
+    if checkpoint is not None:
+        from agrivision.learn.segmenter import load_segmenter
+
+        model = load_segmenter(checkpoint)
+
+        def segmenter(rgb: Any) -> Any:
+            if not resize:
+                check_image_size(rgb.shape, model.image_size, f"closed loop ({checkpoint})")
+            return model(rgb[None])[0]
+
+        segmenter.__name__ = f"cnn {checkpoint}"  # recorded in metrics.json
+    _echo_lines(run(out, quick=quick, seed=seed, segmenter=segmenter, depth_attitude=depth_attitude))
+
+
+#: Experiments on real public data: name -> (module, dataset folder, what the folder holds, help).
+REAL_DATA_EXPERIMENTS = {
+    "crbd": ("crbd", "crbd", "CRBD/Images, CRBD/GT data",
+             "Crop Row Benchmark Dataset scored with CRDA (Vidović et al. 2016), image-space rows."),
+    "crdld": ("crdld", "crdld", "CRDLDv2/Test Dataset/image, label",
+              "Central crop row of CRDLD's sugar-beet photos (de Silva et al. 2023): angle, offset."),
+    "middlebury": ("middlebury", "middlebury_aloe", "images/Aloe/view1.png, view5.png, disp1.png",
+                   "SGBM disparity on the Middlebury 2006 Aloe plant pair vs its ground truth (seed 3)."),
+    "rgbd-odometry": ("rgbd_odometry", "slambook_rgbd", "ch5/joinMap/pose.txt, color/, depth/",
+                      "RGB-D odometry (ORB + PnP) on slambook's real Kinect frames vs their poses (seed 2)."),
+    "cwfid": ("cwfid", "cwfid", "images/, masks/",
+              "Vegetation IoU of NDVI and NIR segmentation on CWFID's red + NIR carrot images."),
+}
+
+
+DatasetOption = Annotated[Path | None, typer.Option(
+    "--data", help="Dataset folder (default: the experiment's folder in ../shared/datasets or "
+                   "$AGRIVISION_DATASETS).")]
+
+
+def _register_real_data(name: str, module: str, folder: str, holds: str, help_text: str) -> None:
+    def command(
+        out: OutOption,
+        data: DatasetOption = None,
+    ) -> None:
+        import importlib
+
+        from agrivision.demo import default_datasets_root
+
+        root = data if data is not None else default_datasets_root() / folder
+        if not root.is_dir():
+            raise ConfigError(f"{root}: {folder} folder not found (use --data)")
+        _echo_lines(importlib.import_module(f"agrivision.experiments.{module}").run(root, out))
+
+    command.__doc__ = (f"{help_text}\n\nData: the {folder} folder ({holds}) of ../shared/datasets "
+                       "or $AGRIVISION_DATASETS, or --data.")
+    experiment_app.command(name)(command)
+
+
+for _name, (_module, _folder, _holds, _help) in REAL_DATA_EXPERIMENTS.items():
+    _register_real_data(_name, _module, _folder, _holds, _help)
+
+
+# --------------------------------------------------------------------------- demo
+@app.command()
+def demo(
+    out: Annotated[Path, typer.Option("--out", "-o", help="Output folder.")] = Path("out/demo"),
+    datasets: Annotated[Path | None, typer.Option(help="Shared datasets folder (default: "
+                                                  "../shared/datasets or $AGRIVISION_DATASETS).")] = None,
+) -> None:
+    """Run what agrivision can show today and write it to OUT.
+
+    Projects a metric ground grid through the real Thorvald strawberry camera of seed 1 onto
+    its frame and round-trips it through a rosbag2; simulates a slalom drive (contact sheet);
+    runs seed 1's automatic labels and guidance, a short closed-loop row following, seed
+    4's crop lines, seed 2's traversal refinement and seed 3's stalk widths on short
+    simulated runs (and SGBM on the real Middlebury pair when present), with figures and
+    metrics.json. About a minute.
+    """
+    from agrivision.demo import run_demo
+
+    for line in run_demo(out, datasets):
+        typer.echo(line)
+
+

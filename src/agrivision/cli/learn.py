@@ -1,0 +1,135 @@
+"""`agrivision train`, `segment` and `export-onnx`: the segmentation CNN."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from agrivision.cli.app import app
+
+
+# --------------------------------------------------------------------------- learn (seed 1 CNN)
+@app.command()
+def train(
+    images: Annotated[Path, typer.Option(help="Folder of training images.")],
+    masks: Annotated[Path, typer.Option(help="Folder of PNG masks (or Labelme JSON) by stem.")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Run folder (last.pt, best.pt, history.csv).")],
+    config: Annotated[Path | None, typer.Option("--config", "-c", help="YAML config; its train "
+                                                "section is the base the options below override.")]
+    = None,
+    model: Annotated[str | None, typer.Option(help="segnet-resnet50 (default) | lraspp-mobilenetv3 | "
+                                              "tiny-unet")] = None,
+    epochs: Annotated[int | None, typer.Option(help="Most epochs (early stopping on validation "
+                                               "loss; default 30).")] = None,
+    input_size: Annotated[tuple[int, int] | None, typer.Option(help="Network input H W (default 360 640).")]
+    = None,
+    output_size: Annotated[tuple[int, int] | None, typer.Option(help="Network output H W (default 176 320).")]
+    = None,
+    optimizer: Annotated[str | None, typer.Option(help="adadelta (seed 1, default) or adam.")] = None,
+    seed: Annotated[int | None, typer.Option(help="Random seed (default 0).")] = None,
+    resume: Annotated[bool, typer.Option(help="Continue from OUT/last.pt.")] = False,
+) -> None:
+    """Train a crop-row segmentation CNN (seed 1 Sec. III-B: cross-entropy ignoring class 0,
+    Adadelta, 20 % validation split, early stopping on the lowest validation loss).
+
+    Masks that cannot be used (corrupt, wrong size, unknown class ids) are skipped and listed.
+    The resolved training config is written to OUT/train_config.yaml.
+
+    Example: agrivision train --images runs/imgs --masks runs/labels/masks --model tiny-unet -o runs/cnn
+    """
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from agrivision.config import load_config, write_resolved_config
+    from agrivision.learn.data import SegmentationDataset, split_train_val
+    from agrivision.learn.train import LAST_CHECKPOINT
+    from agrivision.learn.train import train as run_training
+
+    options = {"model": model, "epochs": epochs, "input_size": input_size,
+               "output_size": output_size, "optimizer": optimizer, "seed": seed}
+    given = {k: v for k, v in options.items() if v is not None}
+    cfg = load_config(config, {"train": given} if given else None).train
+    dataset = SegmentationDataset(images, masks, size=cfg.input_size, mask_size=cfg.output_size,
+                                  augment=True, seed=cfg.seed, num_classes=cfg.num_classes)
+    for name in dataset.skipped:
+        typer.echo(f"skipped {name}: no mask", err=True)
+    for _, reason in dataset.drop_invalid():
+        typer.echo(f"skipped {reason}", err=True)
+    if len(dataset.image_sizes) == 1:  # remembered, so segment can refuse other cameras
+        cfg = cfg.model_copy(update={"image_size": next(iter(dataset.image_sizes))})
+    train_ds, val_ds = split_train_val(dataset, seed=cfg.seed)
+    out.mkdir(parents=True, exist_ok=True)
+    if not (resume and (out / LAST_CHECKPOINT).is_file()):  # a resume checks last.pt first
+        write_resolved_config(out, cfg, name="train_config.yaml")
+    with Progress("[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
+                  TextColumn("{task.fields[scores]}"), TimeRemainingColumn()) as bar:
+        task = bar.add_task(f"training {cfg.model}", total=cfg.epochs, scores="")
+
+        def report(r: dict[str, Any]) -> None:
+            scores = (f"train loss {r['train_loss']:.4f}, val loss {r['val_loss']:.4f}, "
+                      f"val mIoU {r['val_miou']:.3f}")
+            bar.console.print(f"epoch {int(r['epoch'])}: {scores} (best epoch {r['best_epoch']})")
+            bar.update(task, completed=int(r["epoch"]), scores=scores)
+
+        result = run_training(cfg, train_ds, val_ds, out, resume=resume, progress=report)
+        bar.update(task, total=len(result.history), completed=len(result.history))
+    write_resolved_config(out, cfg, name="train_config.yaml")
+    stop = "stopped early, " if result.stopped_early else ""
+    typer.echo(f"{stop}best epoch {result.best_epoch} -> {result.best_path}")
+
+
+@app.command()
+def segment(
+    checkpoint: Annotated[Path, typer.Argument(help="best.pt (torch) or model.onnx (--backend onnx).")],
+    images: Annotated[Path, typer.Argument(help="Folder of images, or a bag / episode (--topic).")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Output folder of masks.")],
+    backend: Annotated[str | None, typer.Option(help="torch or onnx (ONNX Runtime); default by the file "
+                                                "suffix.")] = None,
+    topic: Annotated[str | None, typer.Option(help="Image topic of a bag (default: topics.rgb).")] = None,
+    resize: Annotated[bool, typer.Option(help="Resample images whose size differs from the images "
+                                         "the model was trained on (otherwise skipped).")] = False,
+    config: Annotated[Path | None, typer.Option("--config", "-c", help="YAML config (topics).")] = None,
+    overwrite: Annotated[bool, typer.Option(help="Replace what an earlier agrivision run wrote in the "
+                                            "output folder (other files are kept).")] = False,
+) -> None:
+    """Segment images with a trained model; one PNG mask per image (model output size).
+
+    Images are resized to the network input as in training. Images of another size than the
+    training images (recorded in the checkpoint / ONNX file) are skipped and listed unless
+    --resize: a model trained on one camera's 640x480 frames says little about another camera's
+    1280x720. Unreadable images are skipped and listed too; the batch goes on.
+    """
+    from agrivision.cli._runs import no_frame_error, record_skips
+    from agrivision.config import load_config
+    from agrivision.io.runs import RunWriter
+    from agrivision.learn.segmenter import SegmentRunner, load_segmenter
+
+    cfg = load_config(config, {"topics": {"rgb": topic}} if topic is not None else None)
+    model = load_segmenter(checkpoint, backend)
+    runner = SegmentRunner(cfg, model, resize=resize)
+    writer = RunWriter(out, overwrite=overwrite, command="segment", results_name="masks.csv")
+    source = runner.source(images)
+    with writer:
+        for item in runner.run(source, where=str(images)):
+            writer.write_mask(f"{item.name}.png", item.mask)
+            writer.add_result({"frame": item.index, "name": item.name, "stamp_ns": item.stamp_ns,
+                               "mask": f"{item.name}.png"})
+        skipped = record_skips(writer, source.skipped, runner.skipped, dropped=source.dropped)
+        if not writer.results:
+            raise no_frame_error(images, skipped, "segmented")
+    typer.echo(f"segmented {len(writer.results)} images -> {out}")
+
+
+@app.command("export-onnx")
+def export_onnx_command(
+    checkpoint: Annotated[Path, typer.Argument(help="Checkpoint (best.pt).")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="model.onnx to write.")],
+) -> None:
+    """Export a trained model to ONNX (opset 18, one self-contained file) for ONNX Runtime."""
+    from agrivision.learn.onnx import export_onnx
+
+    info = export_onnx(checkpoint, out)
+    typer.echo(f"wrote {info.path} ({info.exporter} exporter)")
+
+

@@ -1,0 +1,95 @@
+"""`agrivision sim`: simulated fields with exact ground truth."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from agrivision.cli.app import sim_app
+from agrivision.errors import ConfigError
+
+
+# --------------------------------------------------------------------------- sim
+@sim_app.command("presets")
+def sim_presets() -> None:
+    """List the simulation presets."""
+    from agrivision.sim.presets import PRESETS
+
+    width = max(len(name) for name in PRESETS)
+    for name, preset in PRESETS.items():
+        typer.echo(f"{name:<{width}}  {preset.drive:<8}  {preset.description}")
+
+
+def _parse_overrides(items: list[str]) -> dict[str, object]:
+    import yaml
+
+    out: dict[str, object] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ConfigError(f"--field '{item}': expected KEY=VALUE, e.g. lane_spacing_m=1.25")
+        try:
+            out[key.strip()] = yaml.safe_load(value)
+        except yaml.YAMLError as err:
+            raise ConfigError(f"--field '{item}': the value is not valid YAML") from err
+    return out
+
+
+@sim_app.command("field")
+def sim_field(
+    out: Annotated[Path, typer.Option("--out", "-o", help="Episode folder to write.")],
+    preset: Annotated[str, typer.Option(help="Preset name (see `agrivision sim presets`).")]
+    = "strawberry-straight",
+    frames: Annotated[int, typer.Option(help="Camera frames (6 fps).")] = 20,
+    seed: Annotated[int, typer.Option(help="Random seed: same seed, same bytes.")] = 0,
+    row: Annotated[int | None, typer.Option(help="Row to follow (default: middle).")] = None,
+    backwards: Annotated[bool, typer.Option(help="Drive the row in -x direction.")] = False,
+    lane_spacing: Annotated[float | None, typer.Option(help="Override the lane spacing (m).")]
+    = None,
+    field: Annotated[list[str] | None, typer.Option("--field", help="Override a field "
+                                                    "parameter, KEY=VALUE (repeatable).")] = None,
+    stereo_baseline: Annotated[float | None, typer.Option(help="Also render a right camera "
+                                                          "this far to the right (m).")] = None,
+    preview: Annotated[bool, typer.Option(help="Write preview.png, a contact sheet.")] = False,
+    overwrite: Annotated[bool, typer.Option(help="Replace a non-empty output folder.")] = False,
+    config: Annotated[Path | None, typer.Option("--config", "-c", help="YAML config (camera, "
+                                                "mount, GNSS).")] = None,
+) -> None:
+    """Simulate a drive along a crop row and write it as rosbag2 + GeoJSON + ground truth.
+
+    Examples:
+        agrivision sim field --preset strawberry-slalom --frames 60 --seed 1 --out runs/slalom
+        agrivision sim field --preset carrot --field weed_density_per_m2=10 --preview -o runs/c
+    """
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
+
+    from agrivision.config import load_config
+    from agrivision.io.episode import PREVIEW_FILE
+    from agrivision.io.masks import write_image
+    from agrivision.sim.episode import EpisodeSpec, simulate_episode
+    from agrivision.sim.preview import contact_sheet
+
+    overrides = _parse_overrides(field or [])
+    if lane_spacing is not None:
+        overrides["lane_spacing_m"] = lane_spacing
+    if frames < 1:
+        raise ConfigError(f"--frames: expected at least 1 frame, got {frames}")
+    spec = EpisodeSpec(preset=preset, frames=frames, seed=seed, row=row,
+                       direction=-1 if backwards else 1, stereo_baseline_m=stereo_baseline,
+                       field_overrides=overrides)
+    spec.resolved_preset()  # fail on a bad preset / parameter before any output is made
+    cfg = load_config(config)
+    with Progress("[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
+                  TimeRemainingColumn(), transient=True) as bar:
+        task = bar.add_task(f"rendering {preset}", total=frames)
+        summary, renderings = simulate_episode(
+            spec, out, cfg, overwrite=overwrite, keep_renderings=preview,
+            progress=lambda done, total: bar.update(task, completed=done))
+    if preview:
+        write_image(out / PREVIEW_FILE, contact_sheet(renderings))
+    typer.echo(f"wrote {summary.frames} frames of {preset} (row {summary.row}, "
+               f"{summary.triangles} triangles) to {out}")
+
+
