@@ -12,7 +12,8 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[2]
-LINT_IMPORTS = shutil.which("lint-imports", path=str(Path(sys.executable).parent)) or shutil.which("lint-imports")
+LINT_IMPORTS = (shutil.which("lint-imports", path=str(Path(sys.executable).parent))
+                or shutil.which("lint-imports"))
 
 CONTRACT = """
 [tool.importlinter]

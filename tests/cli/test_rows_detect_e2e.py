@@ -54,7 +54,8 @@ def _rates(episode: Path, rows_csv: Path) -> tuple[dict[str, float], int]:
         hits.append(line_hits(float(r["r_m"]), float(r["theta_rad"]), float(r["d_m"]),
                               -float(truth.lateral_offset_m[k]),
                               math.pi / 2 - float(truth.heading_deviation_rad[k]), d_true))
-    return {key: 100.0 * float(np.mean([h[key] for h in hits])) for key in ("r", "theta", "d", "all")}, len(rows)
+    rates = {key: 100.0 * float(np.mean([h[key] for h in hits])) for key in ("r", "theta", "d", "all")}
+    return rates, len(rows)
 
 
 @pytest.mark.parametrize(("method", "vegetation"), [

@@ -31,7 +31,7 @@ def _rowmap(shift_north=0.0):
     return rowmap_from_arrays(rows, 0.6, origin=ORIGIN, lane_spacing_m=1.25)
 
 
-def _bag(path: Path, gnss_gap=None, heading=True) -> Path:
+def _bag(path: Path, gnss_gap=None, heading=True, heading_gap=None) -> Path:
     """A robot driving east along row 2 at 0.5 m/s, 0.1 m left of it, yawed 2 deg CCW."""
     with BagWriter(path, format="mcap") as bag:
         for k in range(13):  # images at 6 fps for 2 s
@@ -44,7 +44,7 @@ def _bag(path: Path, gnss_gap=None, heading=True) -> Path:
                 continue
             lat, lon, alt = ORIGIN.to_geodetic([0.5 * ts, 0.1, 0.0])
             bag.write_navsatfix("/gnss/fix", T0 + int(ts * 1e9), float(lat), float(lon), float(alt))
-            if heading:
+            if heading and not (heading_gap and heading_gap[0] < ts < heading_gap[1]):
                 bag.write_imu("/gnss/heading", T0 + int(ts * 1e9), SE3.from_rpy(yaw=np.radians(2.0)).quat)
     return path
 
@@ -149,3 +149,21 @@ def test_lever_arm_with_imu_roll(tmp_path):
     assert all(abs(lab.lateral_offset_m - 0.1) < 1e-3 for lab in with_imu)
     assert all(abs(lab.roll_rad - roll) < 1e-6 for lab in with_imu)  # flat survey: IMU roll
     assert all(abs(lab.lateral_offset_m - 0.1) > 0.07 for lab in yaw_only)
+
+
+def test_cli_lists_the_gnss_fixes_it_could_not_use(tmp_path):
+    """Fixes without a heading on both sides within the sync limit are dropped by the GNSS track:
+    listed in dropped.csv and counted on stderr, not silently ignored."""
+    bag = _bag(tmp_path / "b", heading_gap=(0.35, 1.25))  # headings missing 0.4 .. 1.2 s
+    rowmap = tmp_path / "rows.geojson"
+    write_rowmap_geojson(rowmap, _rowmap())
+    out = tmp_path / "labels"
+    result = runner.invoke(app, ["label", str(bag), "--rowmap", str(rowmap), "-o", str(out)])
+    assert result.exit_code == 0, result.output
+    rows = (out / "dropped.csv").read_text().strip().splitlines()
+    assert rows[0] == "source,stamp_ns,reason"
+    # The fixes at 0.4 .. 1.2 s lie in the 1.0 s heading gap from 0.3 to 1.3 s (> 0.5 s): all nine listed.
+    stamps = [int(r.split(",")[1]) for r in rows[1:]]
+    assert stamps == [T0 + int(k / 10 * 1e9) for k in range(4, 13)]
+    assert all("/gnss/fix" in r and "no GNSS heading: heading gap 1.000000 s" in r for r in rows[1:])
+    assert "dropped 9 readings" in result.stderr

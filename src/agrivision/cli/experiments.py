@@ -24,15 +24,16 @@ SeedOption = Annotated[int, typer.Option(help="Simulation seed (>= 0).")]
 
 #: Simulated experiments that take only --out, --quick and --seed: name -> (module, help).
 SIMULATED_EXPERIMENTS = {
-    "label-quality": ("label_quality", "Seed 1 Table I: mIoU of automatic labels vs truth, "
+    "label-quality": ("label_quality", "Bakken et al. 2021 Table I: mIoU of automatic labels vs truth, "
                       "straight / slalom, with / without GNSS."),
-    "guidance-labels": ("guidance_labels", "Seed 1 Table III without a CNN: yaw / lateral MAE from "
-                        "truth masks and automatic labels."),
-    "crop-lines": ("crop_lines", "Seed 4 Table 1: detection rates of RANSAC and the particle filter "
-                   "on simulated fields."),
-    "semantic-map": ("semantic_map", "Seed 2 Tables III / IV: voxel label histograms refined by the robot's "
-                     "traversal in a simulated greenhouse, vs the true voxel classes."),
-    "stalk-width": ("stalk_width", "Seed 3 width back end: SGBM + ellipses on a simulated sorghum range "
+    "guidance-labels": ("guidance_labels", "Bakken et al. 2021 Table III without a CNN: yaw / "
+                        "lateral MAE from truth masks and automatic labels."),
+    "crop-lines": ("crop_lines", "Halmetschlager et al. Table 1: detection rates of RANSAC and "
+                   "the particle filter on simulated fields."),
+    "semantic-map": ("semantic_map", "Matsuzaki et al. 2018 Tables III / IV: voxel label histograms "
+                     "refined by the robot's traversal in a simulated greenhouse, vs the true voxel classes."),
+    "stalk-width": ("stalk_width", "Baweja et al. 2017 (StalkNet) width back end: SGBM + ellipses on a "
+                    "simulated sorghum range "
                     "vs the true diameters at 12 in."),
 }
 
@@ -65,7 +66,7 @@ def experiment_segmentation(
     labels: Annotated[str, typer.Option(help="Comma-separated label kinds to train on.")]
     = "auto_labels,gt_labels,without_gnss_labels",
 ) -> None:
-    """Seed 1 Table II: CNN trained on automatic labels vs ground truth vs labels without GNSS."""
+    """Bakken et al. 2021 Table II: CNN trained on automatic labels vs ground truth vs labels without GNSS."""
     from agrivision.experiments.segmentation import run
 
     _echo_lines(run(out, quick=quick, seed=seed, model=model, epochs=epochs,
@@ -80,7 +81,7 @@ def experiment_guidance_predicted(
         help="Use this CNN (e.g. a segmentation run's models/auto_labels/best.pt, same --quick "
              "and --seed) instead of training one.")] = None,
 ) -> None:
-    """Seed 1 Table III 'predicted masks': yaw / lateral MAE from the CNN's masks."""
+    """Bakken et al. 2021 Table III 'predicted masks': yaw / lateral MAE from the CNN's masks."""
     from agrivision.experiments.guidance_predicted import run
 
     _echo_lines(run(out, quick=quick, seed=seed, model=model, epochs=epochs, checkpoint=checkpoint))
@@ -123,9 +124,11 @@ REAL_DATA_EXPERIMENTS = {
     "crdld": ("crdld", "crdld", "CRDLDv2/Test Dataset/image, label",
               "Central crop row of CRDLD's sugar-beet photos (de Silva et al. 2023): angle, offset."),
     "middlebury": ("middlebury", "middlebury_aloe", "images/Aloe/view1.png, view5.png, disp1.png",
-                   "SGBM disparity on the Middlebury 2006 Aloe plant pair vs its ground truth (seed 3)."),
+                   "SGBM disparity on the Middlebury 2006 Aloe plant pair vs its ground truth "
+                   "(Baweja et al. 2017)."),
     "rgbd-odometry": ("rgbd_odometry", "slambook_rgbd", "ch5/joinMap/pose.txt, color/, depth/",
-                      "RGB-D odometry (ORB + PnP) on slambook's real Kinect frames vs their poses (seed 2)."),
+                      "RGB-D odometry (ORB + PnP) on slambook's real Kinect frames vs their poses "
+                      "(Matsuzaki et al. 2018)."),
     "cwfid": ("cwfid", "cwfid", "images/, masks/",
               "Vegetation IoU of NDVI and NIR segmentation on CWFID's red + NIR carrot images."),
 }
@@ -168,10 +171,11 @@ def demo(
 ) -> None:
     """Run what agrivision can show today and write it to OUT.
 
-    Projects a metric ground grid through the real Thorvald strawberry camera of seed 1 onto
+    Projects a metric ground grid through the real Thorvald strawberry camera of Bakken et al. 2021 onto
     its frame and round-trips it through a rosbag2; simulates a slalom drive (contact sheet);
-    runs seed 1's automatic labels and guidance, a short closed-loop row following, seed
-    4's crop lines, seed 2's traversal refinement and seed 3's stalk widths on short
+    runs the automatic labels and guidance, a short closed-loop row following, the
+    crop lines (Halmetschlager et al.), traversal refinement (Matsuzaki et al.) and stalk
+    widths (Baweja et al.) on short
     simulated runs (and SGBM on the real Middlebury pair when present), with figures and
     metrics.json. About a minute.
     """

@@ -10,7 +10,7 @@ import typer
 from agrivision.cli.app import app
 
 
-# --------------------------------------------------------------------------- learn (seed 1 CNN)
+# --------------------------------------------------------------------------- learn (the segmentation CNN)
 @app.command()
 def train(
     images: Annotated[Path, typer.Option(help="Folder of training images.")],
@@ -25,13 +25,15 @@ def train(
                                                "loss; default 30).")] = None,
     input_size: Annotated[tuple[int, int] | None, typer.Option(help="Network input H W (default 360 640).")]
     = None,
-    output_size: Annotated[tuple[int, int] | None, typer.Option(help="Network output H W (default 176 320).")]
+    output_size: Annotated[tuple[int, int] | None,
+                           typer.Option(help="Network output H W (default 176 320).")]
     = None,
-    optimizer: Annotated[str | None, typer.Option(help="adadelta (seed 1, default) or adam.")] = None,
+    optimizer: Annotated[str | None, typer.Option(help="adadelta (Bakken et al. 2021, default) or "
+                                                "adam.")] = None,
     seed: Annotated[int | None, typer.Option(help="Random seed (default 0).")] = None,
     resume: Annotated[bool, typer.Option(help="Continue from OUT/last.pt.")] = False,
 ) -> None:
-    """Train a crop-row segmentation CNN (seed 1 Sec. III-B: cross-entropy ignoring class 0,
+    """Train a crop-row segmentation CNN (Bakken et al. 2021 Sec. III-B: cross-entropy ignoring class 0,
     Adadelta, 20 % validation split, early stopping on the lowest validation loss).
 
     Masks that cannot be used (corrupt, wrong size, unknown class ids) are skipped and listed.

@@ -17,7 +17,7 @@ import os
 import time
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -142,14 +142,14 @@ class CropLineRunner:
                                                  1000 * (time.perf_counter() - t0))
             yield FrameLines(frame.index, frame.stamp_ns, frame.name, lines, seg, step)
 
-    def _inputs(self, frame: Frame) -> dict[str, object]:
+    def _inputs(self, frame: Frame) -> dict[str, Any]:
         method = self.config.vegetation.method
         primary = self.roles[0]
         camera = frame.camera(primary)
         if camera is None:
             raise CalibrationError(f"no camera model for the {primary} images (a CameraInfo topic or a "
                                    "calibration file)")
-        inputs: dict[str, object] = {"camera": camera}
+        inputs: dict[str, Any] = {"camera": camera}
         for role in self.roles:
             inputs[role] = frame.image(role)
         if method != "nird":  # no depth: the configured mount over flat ground

@@ -32,13 +32,13 @@ from agrivision.experiments.common import (
 )
 from agrivision.experiments.label_quality import field_model
 from agrivision.io import episode as layout
-from agrivision.io.bags import BagReader, ImageMsg
 from agrivision.io.masks import write_image, write_mask_png
 from agrivision.io.rowmap import read_rowmap
 from agrivision.learn.data import SegmentationDataset, resize_mask, split_train_val
 from agrivision.learn.train import TrainConfig, load_checkpoint, predict, train
 from agrivision.rowfollow.labelling import LabelRunner
 from agrivision.sim.episode import EpisodeSpec
+from agrivision.sources.frames import frame_source
 
 PRESET = "strawberry-slalom"
 TRAIN_ROW, TEST_ROW = 3, 1
@@ -52,8 +52,9 @@ LABEL_KINDS = ("auto_labels", "gt_labels", "without_gnss_labels")
 
 
 def _frames(folder: Path) -> list[np.ndarray]:
-    with BagReader(folder / layout.BAG_DIR) as bag:
-        return [m.image for m in bag.messages(EpisodeSpec().topics.rgb) if isinstance(m, ImageMsg)]
+    """The RGB images of an episode, through the frame source every pipeline reads."""
+    config = AgrivisionConfig()
+    return [f.image("rgb") for f in frame_source(folder, ("rgb",), config.topics, config.sync)]
 
 
 def _fw_iou(truth: list[np.ndarray], pred: list[np.ndarray]) -> float:

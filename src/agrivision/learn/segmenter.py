@@ -61,12 +61,14 @@ def load_segmenter(path: str | os.PathLike[str], backend: str | None = None) -> 
         from agrivision.learn.onnx import OnnxSegmenter
 
         onnx_model = OnnxSegmenter(p)
-        return Segmenter(onnx_model, onnx_model.image_size, p.name)
+        return Segmenter(lambda batch: np.asarray(onnx_model(batch), dtype=np.uint8), onnx_model.image_size,
+                         p.name)
     from agrivision.learn.train import load_checkpoint, predict
 
     net, meta = load_checkpoint(p)
     cfg = meta["config"]
-    return Segmenter(lambda batch: predict(net, batch, input_size=cfg.input_size), cfg.image_size, p.name)
+    return Segmenter(lambda batch: np.asarray(predict(net, batch, input_size=cfg.input_size), dtype=np.uint8),
+                     cfg.image_size, p.name)
 
 
 @dataclass(frozen=True)

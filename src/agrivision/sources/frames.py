@@ -30,7 +30,7 @@ from collections import deque
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -121,8 +121,9 @@ class Frame:
         return self.cameras.get(role)
 
 
-class SkippedFrame(NamedTuple):
-    """A primary image that was not yielded, and why."""
+@dataclass(frozen=True)
+class SkippedFrame:
+    """A primary image that was not yielded (or a frame a runner could not use), and why."""
 
     index: int
     stamp_ns: int | None
@@ -130,7 +131,8 @@ class SkippedFrame(NamedTuple):
     reason: str
 
 
-class DroppedReading(NamedTuple):
+@dataclass(frozen=True)
+class DroppedReading:
     """A message or file that was not used (invalid, or unusable for its track)."""
 
     source: str

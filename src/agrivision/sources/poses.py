@@ -27,7 +27,7 @@ from agrivision.errors import BagError, DataFormatError, SyncError
 from agrivision.geometry import SE3, LocalENU, remove_lever_arm
 from agrivision.geometry.transforms import matrix_to_rpy, quat_to_matrix
 from agrivision.io.bags import POSE_MSGTYPES, BagReader, GnssFix, ImuSample, PoseSample
-from agrivision.io.sync import Trajectory
+from agrivision.io.sync import Trajectory, query_status
 
 FloatArray = NDArray[np.float64]
 #: Associate by header stamps (default) or by bag receive times.
@@ -89,24 +89,22 @@ def gnss_base_track(fixes: Sequence[GnssFix], headings: Sequence[ImuSample], ori
         raise SyncError("GNSS heading: no heading messages (dual-antenna Imu orientation)")
     h_t = np.array([h.timestamp_ns for h in headings], dtype=np.int64)
     h_quats = np.array([h.quat_xyzw if h.quat_xyzw is not None else [np.nan] * 4 for h in headings])
-    ok_h = np.all(np.isfinite(h_quats), axis=1)
-    h_t, h_yaw = h_t[ok_h], np.unwrap(_yaw_of(h_quats[ok_h])) if ok_h.any() else np.zeros(0)
+    usable = np.all(np.isfinite(h_quats), axis=1)
+    if not usable.any():
+        raise SyncError("GNSS heading: no heading message with a finite orientation")
+    order = np.flatnonzero(usable)[np.argsort(h_t[usable], kind="stable")]
+    order = order[np.concatenate([[True], np.diff(h_t[order]) > 0])]  # one heading per stamp
+    h_t, h_quats = h_t[order], h_quats[order]
+    h_yaw = np.unwrap(_yaw_of(h_quats))
     f_t = np.array([f.timestamp_ns for f in fixes], dtype=np.int64)
     epoch = int(f_t[0])
-    dropped: list[tuple[int, str]] = []
-    keep = []
-    gap_ns = max_gap_s * 1e9
-    for k, t in enumerate(f_t):
-        i = int(np.searchsorted(h_t, t))
-        if i < len(h_t) and h_t[i] == t:
-            keep.append(k)
-            continue
-        if i == 0 or i == len(h_t):
-            dropped.append((int(t), "no GNSS heading on both sides of the fix"))
-        elif h_t[i] - h_t[i - 1] > gap_ns:
-            dropped.append((int(t), f"GNSS heading gap of {(h_t[i] - h_t[i - 1]) / 1e9:.3f} s > {max_gap_s} s"))
-        else:
-            keep.append(k)
+    # The frame source's one matching rule: a heading is interpolated only between two headings
+    # at most max_gap_s apart (io.sync.query_status), never extrapolated.
+    heading_track = Trajectory.from_stamps_ns(h_t, np.zeros((len(h_t), 3)), h_quats)
+    valid, reasons = query_status(heading_track, heading_track.to_seconds(f_t), max_gap_s)
+    keep = np.flatnonzero(valid).tolist()
+    dropped = [(int(f_t[k]), "no GNSS heading: " + str(reasons[k]).replace("pose", "heading"))
+               for k in np.flatnonzero(~valid)]
     if len(keep) < 2:
         raise SyncError(f"GNSS: {len(keep)} fixes with a heading, need at least 2 to pose images")
     idx = np.array(keep)
