@@ -237,3 +237,39 @@ def test_trajectory_from_bag(drive: Path) -> None:
     assert traj.frame_id == "odom" and traj.child_frame_id == "base_link"
     with pytest.raises(BagError, match="expected a pose topic"):
         trajectory_from_bag(drive, "/cam/image")
+
+
+@pytest.mark.parametrize("fmt", ["mcap", "rosbag1"])
+def test_tf_chain_poses_frames(tmp_path: Path, fmt: str) -> None:
+    """map -> odom (static, 1 m north, turned 90 deg) -> base_link (moving, 20 Hz): the frame
+    pose is the composed chain at the image stamp."""
+    from agrivision.geometry.transforms import SE3
+
+    path = tmp_path / ("tf.bag" if fmt == "rosbag1" else "tf")
+    map_odom = SE3.from_rpy(yaw=np.pi / 2)
+    map_odom = SE3(map_odom.rotation, np.array([0.0, 1.0, 0.0]))
+    with BagWriter(path, fmt) as bag:
+        bag.write_tf("/tf_static", T0, "map", "odom", map_odom.translation, map_odom.quat)
+        for ms in range(0, 1000, 50):
+            pos, yaw = truth(np.array([ms * 1e-3]))
+            bag.write_tf("/tf", T0 + ms * MS, "odom", "base_link", pos[0], yaw_quat(yaw)[0])
+        for ms in (120, 480, 990):
+            bag.write_image("/cam/image", T0 + ms * MS, image_at(ms))
+    source = FrameSource(path, {"rgb": "/cam/image"}, pose=PoseSpec(tf_frames=("map", "base_link")),
+                         max_gap_s=0.1)
+    got = list(source)
+    assert [round((f.stamp_ns - T0) / MS) for f in got] == [120, 480]  # 990 ms: after the last TF
+    assert "after the last pose" in source.skipped[0].reason
+    for f in got:
+        pos, yaw = truth(np.array([(f.stamp_ns - T0) * 1e-9]))
+        expected = map_odom @ SE3(SE3.from_rpy(yaw=float(yaw[0])).rotation, pos[0])
+        np.testing.assert_allclose(f.pose.matrix, expected.matrix, atol=1e-9)
+        assert f.pose_frame_id == "map"
+    # The inverse direction walks the same edges backwards. It is interpolated between the 50 ms
+    # TF samples as base_link -> map, which is not exactly the inverse of interpolating
+    # map -> base_link on a turning robot: 0.6 mm here.
+    back = list(FrameSource(path, {"rgb": "/cam/image"}, pose=PoseSpec(tf_frames=("base_link", "map")),
+                            max_gap_s=0.1))
+    np.testing.assert_allclose((back[0].pose @ got[0].pose).matrix, np.eye(4), atol=1e-3)
+    with pytest.raises(SyncError, match="no chain of transforms from 'map' to 'camera'"):
+        FrameSource(path, {"rgb": "/cam/image"}, pose=PoseSpec(tf_frames=("map", "camera")))

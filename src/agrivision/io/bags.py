@@ -81,11 +81,12 @@ IMU = "sensor_msgs/msg/Imu"
 ODOMETRY = "nav_msgs/msg/Odometry"
 POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
 POSE_COV_STAMPED = "geometry_msgs/msg/PoseWithCovarianceStamped"
+TF_MESSAGE = "tf2_msgs/msg/TFMessage"
 
 #: Message types this module decodes.
 SUPPORTED_MSGTYPES: tuple[str, ...] = (
     IMAGE, COMPRESSED_IMAGE, CAMERA_INFO, NAVSATFIX, IMU, ODOMETRY, POSE_STAMPED,
-    POSE_COV_STAMPED,
+    POSE_COV_STAMPED, TF_MESSAGE,
 )
 #: Message types that :class:`PoseSample` is decoded from.
 POSE_MSGTYPES: tuple[str, ...] = (ODOMETRY, POSE_STAMPED, POSE_COV_STAMPED)
@@ -251,7 +252,32 @@ class PoseSample(MessageRecord):
         return SE3.from_quat(self.position, self.quat_xyzw)
 
 
-Record = ImageMsg | CameraInfoMsg | GnssFix | ImuSample | PoseSample
+@dataclass(frozen=True, eq=False)
+class TransformSample:
+    """One ``geometry_msgs/TransformStamped`` of a TF message: ``T_parent_child``.
+
+    Attributes:
+        timestamp_ns: the transform's header stamp.
+        parent: header ``frame_id``; child: ``child_frame_id``.
+        position: ``(3,)`` translation (m); quat_xyzw: ``(4,)`` rotation ``(x, y, z, w)``.
+    """
+
+    timestamp_ns: int
+    parent: str
+    child: str
+    position: FloatArray
+    quat_xyzw: FloatArray
+
+
+@dataclass(frozen=True, eq=False)
+class TfMessage(MessageRecord):
+    """A decoded ``tf2_msgs/TFMessage`` (``/tf`` or ``/tf_static``): its transforms. The
+    record's stamp is the first transform's."""
+
+    transforms: tuple[TransformSample, ...] = ()
+
+
+Record = ImageMsg | CameraInfoMsg | GnssFix | ImuSample | PoseSample | TfMessage
 
 
 @dataclass(frozen=True)
@@ -693,6 +719,19 @@ def _decode_pose_cov(msg: Any, base: dict[str, Any], source: str) -> PoseSample:
                       covariance=_cov(msg.pose.covariance, 6), msgtype=POSE_COV_STAMPED)
 
 
+def _decode_tf(msg: Any, base: dict[str, Any], source: str) -> TfMessage:
+    transforms = []
+    for t in msg.transforms:
+        position = _vec3(t.transform.translation)
+        quat = _quat(t.transform.rotation)
+        if not (np.all(np.isfinite(position)) and np.all(np.isfinite(quat))):
+            raise DataFormatError(f"{source}: transform {t.header.frame_id} -> {t.child_frame_id}: "
+                                  "expected a finite translation and rotation")
+        transforms.append(TransformSample(_stamp_to_ns(t.header.stamp), str(t.header.frame_id),
+                                          str(t.child_frame_id), position, quat))
+    return TfMessage(**base, transforms=tuple(transforms))
+
+
 _DECODERS: dict[str, Callable[[Any, dict[str, Any], str], Any]] = {
     IMAGE: _decode_image,
     COMPRESSED_IMAGE: _decode_compressed,
@@ -702,6 +741,7 @@ _DECODERS: dict[str, Callable[[Any, dict[str, Any], str], Any]] = {
     ODOMETRY: _decode_odometry,
     POSE_STAMPED: _decode_pose_stamped,
     POSE_COV_STAMPED: _decode_pose_cov,
+    TF_MESSAGE: _decode_tf,
 }
 
 
@@ -971,10 +1011,13 @@ class BagReader:
                 msg = self._r.deserialize(raw, conn.msgtype)
             except Exception as err:
                 raise BagError(f"{source}: cannot deserialize {conn.msgtype} ({err})") from err
-            stamp_ns = _stamp_to_ns(msg.header.stamp)
+            # A TFMessage has no header of its own: its first transform's stamps it.
+            header = msg.header if hasattr(msg, "header") else (
+                msg.transforms[0].header if getattr(msg, "transforms", None) else None)
+            stamp_ns = int(receive_ns) if header is None else _stamp_to_ns(header.stamp)
             source = f"{self.path}: topic '{conn.topic}' at header stamp {stamp_ns} ns"
             base = {"topic": conn.topic, "timestamp_ns": stamp_ns, "receive_ns": int(receive_ns),
-                    "frame_id": str(msg.header.frame_id)}
+                    "frame_id": "" if header is None else str(header.frame_id)}
             try:
                 record = _DECODERS[conn.msgtype](msg, base, source)
             except (DataFormatError, CalibrationError) as err:
@@ -1060,6 +1103,10 @@ class _MessageFactory:
 
         self.ros1 = ros1
         self.store = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
+        if TF_MESSAGE not in self.store.types:  # the Noetic store ships without tf2_msgs
+            from rosbags.typesys import get_types_from_msg
+
+            self.store.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", TF_MESSAGE))
         self.t = self.store.types
         self._seq: dict[str, int] = {}
 
@@ -1428,6 +1475,19 @@ class BagWriter:
         msg = f.t[ODOMETRY](header=self._header(topic, stamp_ns, frame_id),
                             child_frame_id=child_frame_id, pose=pose, twist=twist)
         self._write(topic, ODOMETRY, msg, stamp_ns if receive_ns is None else receive_ns)
+
+    def write_tf(self, topic: str, stamp_ns: int, parent: str, child: str, position: ArrayLike,
+                 quat: ArrayLike, *, receive_ns: int | None = None) -> None:
+        """Write a ``tf2_msgs/TFMessage`` with one transform ``T_parent_child`` (``/tf`` or
+        ``/tf_static``)."""
+        f = self._f
+        transform = f.t["geometry_msgs/msg/Transform"](
+            translation=f.vector3(_array("position", position, (3,))),
+            rotation=f.quaternion(_array("quat", quat, (4,))))
+        stamped = f.t["geometry_msgs/msg/TransformStamped"](
+            header=self._header(topic, stamp_ns, parent), child_frame_id=child, transform=transform)
+        msg = f.t[TF_MESSAGE](transforms=[stamped])
+        self._write(topic, TF_MESSAGE, msg, stamp_ns if receive_ns is None else receive_ns)
 
     def write_pose(self, topic: str, stamp_ns: int, position: ArrayLike, quat: ArrayLike,
                    frame_id: str = "map", *, receive_ns: int | None = None) -> None:

@@ -6,7 +6,7 @@ nothing of any algorithm. Each :class:`Frame` holds
 * the images by role (``rgb``, ``nir``, ``depth``, ``right`` for the stereo partner, ``mask``,
   ...) and the camera model of each role;
 * the robot pose at the image stamp from the configured pose source (a pose topic, dual-antenna
-  GNSS, or a trajectory file), the wheel-odometry pose and the odometry *motion since the
+  GNSS, the TF tree, or a trajectory file), the wheel-odometry pose and the odometry *motion since the
   previous yielded frame*, and the base attitude (roll, pitch) from an IMU.
 
 **One matching rule.** Every reading is matched to the primary image's stamp the same way:
@@ -36,7 +36,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agrivision.config import SyncConfig, TopicsConfig
-from agrivision.errors import AgrivisionError, BagError, DataFormatError, SyncError
+from agrivision.errors import AgrivisionError, BagError, DataFormatError, SyncError, TopicNotFoundError
 from agrivision.geometry.camera import PinholeCamera
 from agrivision.geometry.geodesy import LocalENU
 from agrivision.geometry.transforms import SE3, matrix_to_rpy
@@ -49,6 +49,7 @@ from agrivision.io.bags import (
     GnssFix,
     ImageMsg,
     ImuSample,
+    TfMessage,
 )
 from agrivision.io.detect import BAG_SUFFIXES
 from agrivision.io.episode import BAG_DIR
@@ -60,6 +61,7 @@ from agrivision.sources.poses import (
     gnss_base_track,
     imu_orientation_track,
     read_pose_topic,
+    tf_track,
 )
 
 #: Default largest offset (s) between the primary image and an image of another role.
@@ -149,6 +151,8 @@ class PoseSpec:
         gnss_topic, heading_topic: NavSatFix fixes and the dual-antenna heading (Imu); need
             ``origin`` (the row map's local ENU frame).
         trajectory_file: a TUM / CSV trajectory (:func:`agrivision.io.trajectories.read_trajectory`).
+        tf_frames: ``(parent, child)`` of the TF tree, e.g. ``("map", "base_link")``, read from
+            ``tf_topics`` (:func:`agrivision.sources.poses.tf_track`).
         lever_arm_m, antenna_yaw_rad, smoothing_window_s: the GNSS track's parameters
             (:func:`agrivision.sources.poses.gnss_base_track`).
     """
@@ -158,14 +162,17 @@ class PoseSpec:
     heading_topic: str | None = None
     origin: LocalENU | None = None
     trajectory_file: Path | None = None
+    tf_frames: tuple[str, str] | None = None
+    tf_topics: tuple[str, ...] = ("/tf", "/tf_static")
     lever_arm_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     antenna_yaw_rad: float = 0.0
     smoothing_window_s: float = 0.0
 
     def __post_init__(self) -> None:
-        given = [self.topic is not None, self.gnss_topic is not None, self.trajectory_file is not None]
+        given = [self.topic is not None, self.gnss_topic is not None, self.trajectory_file is not None,
+                 self.tf_frames is not None]
         if sum(given) > 1:
-            raise SyncError("pose: expected one pose source (a pose topic, GNSS or a trajectory file)")
+            raise SyncError("pose: expected one pose source (a pose topic, GNSS, TF or a trajectory file)")
         if self.gnss_topic is not None and (self.heading_topic is None or self.origin is None):
             raise SyncError("pose: GNSS poses need a heading topic and the map's WGS84 origin")
 
@@ -177,6 +184,8 @@ class PoseSpec:
             return f"GNSS '{self.gnss_topic}'"
         if self.trajectory_file is not None:
             return f"trajectory {self.trajectory_file}"
+        if self.tf_frames is not None:
+            return f"TF '{self.tf_frames[0]}' -> '{self.tf_frames[1]}'"
         return "none"
 
 
@@ -296,6 +305,13 @@ class FrameSource:
                 self._load_dropped += [DroppedReading(spec.gnss_topic, t, why) for t, why in dropped]
             elif spec.trajectory_file is not None:
                 self.trajectory = read_trajectory(spec.trajectory_file)
+            elif spec.tf_frames is not None:
+                present = [t for t in spec.tf_topics if t in bag.topic_names]
+                if not present:
+                    raise TopicNotFoundError(f"{bag.path}: no TF topic ({', '.join(spec.tf_topics)}) "
+                                             "in the bag")
+                messages = [m for m in bag.messages(present) if isinstance(m, TfMessage)]
+                self.trajectory = tf_track(messages, *spec.tf_frames, self.max_gap_s)
             if self.odometry_topic is not None:
                 self.odometry = read_pose_topic(bag, self.odometry_topic, time_source=self.time_source)
             if self.imu_topic is not None:

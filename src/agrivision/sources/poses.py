@@ -3,7 +3,8 @@
 * :func:`read_pose_topic`: an Odometry / PoseStamped / PoseWithCovarianceStamped topic as a
   :class:`~agrivision.io.sync.Trajectory` (the robot pose, or wheel odometry for motion);
 * :func:`gnss_base_track`: robot pose from dual-antenna RTK GNSS (Bakken et al. 2021 Sec. III-A);
-* :func:`imu_orientation_track`: the IMU's world orientation (roll / pitch of the base).
+* :func:`imu_orientation_track`: the IMU's world orientation (roll / pitch of the base);
+* :func:`tf_track`: a chain of the TF tree (``/tf``, ``/tf_static``), e.g. ``map -> base_link``.
 
 Every source becomes a Trajectory, so the frame source poses every image by one rule
 (:func:`agrivision.io.sync.pose_at`: interpolation within ``max_gap_s``, never extrapolation).
@@ -26,8 +27,16 @@ from numpy.typing import NDArray
 from agrivision.errors import BagError, DataFormatError, SyncError
 from agrivision.geometry import SE3, LocalENU, remove_lever_arm
 from agrivision.geometry.transforms import matrix_to_rpy, quat_to_matrix
-from agrivision.io.bags import POSE_MSGTYPES, BagReader, GnssFix, ImuSample, PoseSample
-from agrivision.io.sync import Trajectory, query_status
+from agrivision.io.bags import (
+    POSE_MSGTYPES,
+    BagReader,
+    GnssFix,
+    ImuSample,
+    PoseSample,
+    TfMessage,
+    TransformSample,
+)
+from agrivision.io.sync import Trajectory, pose_at_ns, query_status
 
 FloatArray = NDArray[np.float64]
 #: Associate by header stamps (default) or by bag receive times.
@@ -172,3 +181,86 @@ def trajectory_from_bag(path: str | os.PathLike[str], topic: str, *, skip_invali
     """:func:`read_pose_topic` of a bag file (opened and closed here)."""
     with BagReader(path, skip_invalid=skip_invalid) as bag:
         return read_pose_topic(bag, topic, time_source=time_source)
+
+
+def tf_track(messages: Sequence[TfMessage], parent: str, child: str,
+             max_gap_s: float = 0.5) -> Trajectory:
+    """``T_parent_child`` over time from TF messages (``/tf`` and ``/tf_static``).
+
+    The chain from ``parent`` to ``child`` is found in the TF tree (edges may be walked against
+    their direction, as inverses). Static edges (a single transform, as ``/tf_static`` holds)
+    are constant; the chain is sampled at the stamps of its moving edges, each interpolated by
+    the one matching rule (within ``max_gap_s``), and samples where one cannot be are left out.
+
+    Raises:
+        SyncError: no chain links the frames, or it has no moving transform.
+    """
+    edges: dict[tuple[str, str], list[TransformSample]] = {}
+    for msg in messages:
+        for t in msg.transforms:
+            edges.setdefault((t.parent, t.child), []).append(t)
+    path = _tf_path(edges, parent, child)
+    if path is None:
+        frames = sorted({f for edge in edges for f in edge})
+        raise SyncError(f"TF: no chain of transforms from '{parent}' to '{child}' (frames: "
+                        f"{', '.join(frames) or 'none'})")
+    tracks: list[tuple[Trajectory | SE3, bool]] = []  # (edge pose or track, inverted)
+    for a, b in path:
+        inverted = (a, b) not in edges
+        samples = sorted(edges[(b, a) if inverted else (a, b)], key=lambda t: t.timestamp_ns)
+        stamps = np.array([t.timestamp_ns for t in samples], dtype=np.int64)
+        keep = np.concatenate([[True], np.diff(stamps) > 0])
+        if keep.sum() == 1:
+            tracks.append((SE3.from_quat(samples[-1].position, samples[-1].quat_xyzw), inverted))
+            continue
+        chosen = [samples[i] for i in np.flatnonzero(keep)]
+        tracks.append((Trajectory.from_stamps_ns(stamps[keep], np.stack([t.position for t in chosen]),
+                                                 np.stack([t.quat_xyzw for t in chosen])), inverted))
+    moving = [tr for tr, _ in tracks if isinstance(tr, Trajectory)]
+    if not moving:
+        raise SyncError(f"TF: the chain '{parent}' -> '{child}' is static; give the pose as a calibration")
+    times = np.unique(np.concatenate([tr.times_ns for tr in moving]))
+    ok = np.ones(times.size, dtype=bool)
+    poses = [SE3()] * times.size
+    for track, inverted in tracks:
+        if isinstance(track, SE3):
+            edge = [track.inverse() if inverted else track] * times.size
+        else:
+            pos, quat, valid = pose_at_ns(track, times, max_gap_s)
+            ok &= valid
+            edge = [SE3.from_quat(p, q) if v else SE3() for p, q, v in zip(pos, quat, valid, strict=True)]
+            if inverted:
+                edge = [e.inverse() for e in edge]
+        poses = [a @ b for a, b in zip(poses, edge, strict=True)]
+    if ok.sum() == 0:
+        raise SyncError(f"TF: the moving transforms of '{parent}' -> '{child}' never overlap")
+    chosen_poses = [p for p, v in zip(poses, ok, strict=True) if v]
+    return Trajectory.from_stamps_ns(times[ok], np.stack([p.translation for p in chosen_poses]),
+                                     np.stack([p.quat for p in chosen_poses]), frame_id=parent,
+                                     child_frame_id=child)
+
+
+def _tf_path(edges: dict[tuple[str, str], list[TransformSample]], start: str,
+             goal: str) -> list[tuple[str, str]] | None:
+    """Frames ``start -> ... -> goal`` as hops ``(a, b)`` (breadth first over both directions)."""
+    neighbours: dict[str, set[str]] = {}
+    for a, b in edges:
+        neighbours.setdefault(a, set()).add(b)
+        neighbours.setdefault(b, set()).add(a)
+    previous: dict[str, str | None] = {start: None}
+    queue = [start]
+    while queue:
+        frame = queue.pop(0)
+        if frame == goal:
+            hops: list[tuple[str, str]] = []
+            while previous[frame] is not None:
+                before = previous[frame]
+                assert before is not None
+                hops.append((before, frame))
+                frame = before
+            return hops[::-1] if hops else None
+        for nxt in sorted(neighbours.get(frame, ())):
+            if nxt not in previous:
+                previous[nxt] = frame
+                queue.append(nxt)
+    return None
