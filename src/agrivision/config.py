@@ -18,7 +18,15 @@ from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
 
 from agrivision.classes import CROP, CROP_ROW_CLASSES, GREENHOUSE_CLASSES
 from agrivision.errors import ConfigError
@@ -26,9 +34,37 @@ from agrivision.io.atomic import write_text_atomic
 
 
 class StageConfig(BaseModel):
-    """Base of all stage configs: immutable, no unknown keys, finite numbers only."""
+    """Base of all stage configs: immutable, no unknown keys, finite numbers only, and no
+    booleans where numbers are expected (YAML's ``yes`` would otherwise pass as 1.0)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _no_bool_for_numbers(cls, value: Any, info: ValidationInfo) -> Any:
+        annotation = cls.model_fields[info.field_name].annotation if info.field_name else None
+        if _holds_bool(value) and annotation is not None and _numeric(annotation):
+            raise ValueError("expected a number, got a boolean")
+        return value
+
+
+def _holds_bool(value: Any) -> bool:
+    if isinstance(value, list | tuple):
+        return any(isinstance(v, bool) for v in value)
+    return isinstance(value, bool)
+
+
+def _numeric(annotation: Any) -> bool:
+    """Whether a field type is a number (or an optional number, or a tuple of numbers) and not
+    a boolean."""
+    import typing
+
+    if annotation is bool:
+        return False
+    if annotation in (int, float):
+        return True
+    args = [a for a in typing.get_args(annotation) if a is not type(None) and a is not Ellipsis]
+    return bool(args) and all(_numeric(a) for a in args)
 
 
 class MountConfig(StageConfig):
@@ -253,6 +289,10 @@ class VegetationConfig(StageConfig):
 
     method: VegetationMethod = Field(
         "nird", description="pixel values: 'nird' (NIR x height), 'nir', 'exg', 'ndvi'")
+    ground: Literal["auto", "depth", "mount"] = Field(
+        "auto", description="the ground plane the grid lies on: 'depth' (the RANSAC plane of the depth "
+                            "image), 'mount' (the configured mount over flat ground, no depth needed), "
+                            "'auto': depth for nird (which needs it for the height), else the mount")
     low_percentile: float = Field(LOW_PERCENTILE, ge=0.0, le=100.0,
                                   description="robust min-max: value mapped to 0")
     high_percentile: float = Field(HIGH_PERCENTILE, ge=0.0, le=100.0,
@@ -286,6 +326,8 @@ class VegetationConfig(StageConfig):
     def _ranges(self) -> VegetationConfig:
         if self.low_percentile >= self.high_percentile:
             raise ValueError("low_percentile must be below high_percentile")
+        if self.method == "nird" and self.ground == "mount":
+            raise ValueError("ground: method 'nird' needs the depth image (ground 'depth' or 'auto')")
         if self.grid_x_max_m <= self.grid_x_min_m or self.grid_y_max_m <= self.grid_y_min_m:
             raise ValueError("grid: expected grid_x_max_m > grid_x_min_m and grid_y_max_m > grid_y_min_m")
         return self
@@ -568,6 +610,10 @@ def load_config(path: str | os.PathLike[str] | None = None,
             loaded = yaml.safe_load(p.read_text(encoding="utf-8"))
         except FileNotFoundError as err:
             raise ConfigError(f"{p}: config file not found") from err
+        except IsADirectoryError as err:
+            raise ConfigError(f"{p}: is a folder; expected a YAML config file") from err
+        except OSError as err:
+            raise ConfigError(f"{p}: cannot read the config file ({err.strerror})") from err
         except (yaml.YAMLError, UnicodeDecodeError) as err:
             first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
             raise ConfigError(f"{p}: malformed YAML ({first})") from err
@@ -575,8 +621,14 @@ def load_config(path: str | os.PathLike[str] | None = None,
             raise ConfigError(f"{p}: expected a mapping of sections at the top level")
         data = loaded or {}
     if overrides:
+        if path is not None:  # the file must be valid on its own: an option does not hide its errors
+            _validate(data, source)
         data = _deep_merge(data, overrides)
         source = f"{source} + options" if path is not None else "options"
+    return _validate(data, source)
+
+
+def _validate(data: dict[str, Any], source: str) -> AgrivisionConfig:
     try:
         return AgrivisionConfig.model_validate(data)
     except ValidationError as err:

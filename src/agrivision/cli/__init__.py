@@ -14,7 +14,7 @@ import sys
 import typer
 
 from agrivision.cli import croplines, data, experiments, learn, rowfollow, sim  # noqa: F401  (registers)
-from agrivision.cli.app import EXIT_USER_ERROR, app
+from agrivision.cli.app import EXIT_INTERRUPTED, EXIT_USER_ERROR, app
 from agrivision.errors import AgrivisionError
 
 
@@ -25,6 +25,9 @@ def main() -> None:
     except AgrivisionError as err:  # raised outside command dispatch (e.g. during parsing)
         typer.echo(f"agrivision: error: {' '.join(str(err).split())}", err=True)
         sys.exit(EXIT_USER_ERROR)
+    except KeyboardInterrupt:  # outside command dispatch
+        typer.echo("agrivision: interrupted", err=True)
+        sys.exit(EXIT_INTERRUPTED)
 
 
 if __name__ == "__main__":

@@ -15,6 +15,8 @@ from agrivision.io.runs import RunWriter
 from agrivision.sources.frames import DroppedReading, SkippedFrame
 
 DROPPED_NAME = "dropped.csv"
+#: Skipped frames listed on stderr; the rest are counted (and all are in skipped.csv).
+MAX_LISTED = 20
 
 
 def record_skips(writer: RunWriter, *skipped: Iterable[SkippedFrame],
@@ -26,11 +28,15 @@ def record_skips(writer: RunWriter, *skipped: Iterable[SkippedFrame],
     fails with the first reason)."""
     frames = sorted(chain(*skipped), key=lambda s: s.index)
     keep = bool(writer.results)
-    for s in frames:
+    for k, s in enumerate(frames):
         if keep:
             writer.skip(s.name, s.stamp_ns, s.reason)
-        stamp = "" if s.stamp_ns is None else f", {s.stamp_ns} ns"
-        typer.echo(f"skipped frame {s.index} ({s.name}{stamp}): {s.reason}", err=True)
+        if k < MAX_LISTED:
+            stamp = "" if s.stamp_ns is None else f", {s.stamp_ns} ns"
+            typer.echo(f"skipped frame {s.index} ({s.name}{stamp}): {s.reason}", err=True)
+    if len(frames) > MAX_LISTED:
+        where = " (all in skipped.csv)" if keep else ""
+        typer.echo(f"... and {len(frames) - MAX_LISTED} more skipped frames{where}", err=True)
     readings = list(dropped)
     if readings and keep:
         table = io.StringIO()
@@ -47,3 +53,12 @@ def no_frame_error(path: Path, skipped: list[SkippedFrame], what: str) -> Config
     """The error of a run in which no frame could be used."""
     first = skipped[0].reason if skipped else "no images"
     return ConfigError(f"{path}: no frame could be {what} (first reason: {first})")
+
+
+def write_run_metrics(writer: RunWriter, skipped: list[SkippedFrame], dropped: Iterable[DroppedReading],
+                      **extra: object) -> dict[str, object]:
+    """metrics.json of a per-frame run: frames used, skipped, readings dropped, and ``extra``."""
+    metrics: dict[str, object] = {"frames.used": len(writer.results), "frames.skipped": len(skipped),
+                                  "readings.dropped": len(list(dropped)), **extra}
+    writer.write_metrics(metrics)
+    return metrics

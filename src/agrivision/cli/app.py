@@ -18,6 +18,27 @@ from agrivision.errors import AgrivisionError
 
 #: Exit code for user mistakes (bad files, parameters), as for command-line usage errors.
 EXIT_USER_ERROR = 2
+#: Exit code after Ctrl-C (128 + SIGINT), as shells report it.
+EXIT_INTERRUPTED = 130
+
+
+#: What a path was expected to be, by the operating-system error that says it is not.
+_EXPECTED = {
+    FileNotFoundError: "expected an existing path (or a writable parent folder)",
+    NotADirectoryError: "a part of the path is a file; expected folders",
+    IsADirectoryError: "expected a file, got a folder",
+    PermissionError: "expected a readable / writable path",
+}
+
+
+def os_error_message(err: OSError) -> str:
+    """``PATH: what went wrong; what was expected`` of an operating-system error."""
+    path = err.filename if err.filename is not None else "path"
+    if err.filename2 is not None:
+        path = f"{path} -> {err.filename2}"
+    expected = next((text for kind, text in _EXPECTED.items() if isinstance(err, kind)),
+                    "expected a path the operating system can read and write")
+    return f"{path}: {err.strerror or type(err).__name__} ({expected})"
 
 
 class _UserErrorsAsOneLine(TyperGroup):
@@ -34,6 +55,11 @@ class _UserErrorsAsOneLine(TyperGroup):
             problem = err.errors()[0]
             key = ".".join(str(part) for part in problem["loc"]) or err.title
             message = f"{key}: {problem['msg']} (got {problem.get('input')!r})"
+        except OSError as err:  # the one place where file-system errors become a user's line
+            message = os_error_message(err)
+        except KeyboardInterrupt:  # run writers marked their folders incomplete on the way out
+            typer.echo("agrivision: interrupted; the output folder is marked incomplete", err=True)
+            raise typer.Exit(EXIT_INTERRUPTED) from None
         typer.echo(f"agrivision: error: {message}", err=True)
         raise typer.Exit(EXIT_USER_ERROR) from None
 

@@ -41,7 +41,7 @@ def rows_detect(
     """
     from rich.progress import Progress
 
-    from agrivision.cli._runs import no_frame_error, record_skips
+    from agrivision.cli._runs import no_frame_error, record_skips, write_run_metrics
     from agrivision.config import load_config
     from agrivision.croplines.preview import grid_overlay
     from agrivision.croplines.runner import CropLineRunner
@@ -70,4 +70,10 @@ def rows_detect(
         skipped = record_skips(writer, source.skipped, runner.skipped, dropped=source.dropped)
         if not writer.results:
             raise no_frame_error(bag, skipped, "processed")
-    typer.echo(f"crop lines for {len(writer.results)} frames -> {out / 'rows.csv'}")
+        without = sum(1 for r in writer.results if r["found"] == 0)
+        write_run_metrics(writer, skipped, source.dropped, **{"frames.without_rows": without})
+    typer.echo(f"crop lines for {len(writer.results)} frames -> {out / 'rows.csv'}; {without} of them "
+               f"without rows, {len(skipped)} frames skipped")
+    if without == len(writer.results):
+        typer.echo(f"warning: no rows found in any frame of {bag} (is there vegetation in the "
+                   f"{input} images?)", err=True)

@@ -41,6 +41,10 @@ def info(
     if kind is DataKind.BAG:
         from agrivision.io.bags import bag_info, format_bag_info
 
+        if check:  # checksums first: a corrupt chunk is named with its topics and messages
+            from agrivision.io.check import check_mcap_crcs
+
+            check_mcap_crcs(path)
         summary = bag_info(path)
         if topic:
             from dataclasses import replace

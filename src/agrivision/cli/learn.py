@@ -31,7 +31,10 @@ def train(
     optimizer: Annotated[str | None, typer.Option(help="adadelta (Bakken et al. 2021, default) or "
                                                 "adam.")] = None,
     seed: Annotated[int | None, typer.Option(help="Random seed (default 0).")] = None,
-    resume: Annotated[bool, typer.Option(help="Continue from OUT/last.pt.")] = False,
+    resume: Annotated[bool, typer.Option(help="Continue from OUT/last.pt (refused when there is none).")]
+    = False,
+    overwrite: Annotated[bool, typer.Option(help="Replace what an earlier agrivision run wrote in OUT "
+                                            "(other files are kept).")] = False,
 ) -> None:
     """Train a crop-row segmentation CNN (Bakken et al. 2021 Sec. III-B: cross-entropy ignoring class 0,
     Adadelta, 20 % validation split, early stopping on the lowest validation loss).
@@ -41,17 +44,24 @@ def train(
 
     Example: agrivision train --images runs/imgs --masks runs/labels/masks --model tiny-unet -o runs/cnn
     """
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-    from agrivision.config import load_config, write_resolved_config
+    from agrivision.config import load_config
+    from agrivision.errors import ConfigError
+    from agrivision.io.runs import MANIFEST_NAME, RunWriter
     from agrivision.learn.data import SegmentationDataset, split_train_val
-    from agrivision.learn.train import LAST_CHECKPOINT
+    from agrivision.learn.train import BEST_CHECKPOINT, HISTORY_FILE, LAST_CHECKPOINT
     from agrivision.learn.train import train as run_training
 
     options = {"model": model, "epochs": epochs, "input_size": input_size,
                "output_size": output_size, "optimizer": optimizer, "seed": seed}
     given = {k: v for k, v in options.items() if v is not None}
     cfg = load_config(config, {"train": given} if given else None).train
+    if resume and not (out / LAST_CHECKPOINT).is_file():
+        raise ConfigError(f"{out}: --resume: no {LAST_CHECKPOINT} to resume from")
+    # A run folder of an earlier version has last.pt but no manifest: resumed like one that has.
+    has_manifest = (out / MANIFEST_NAME).is_file()
+    writer = RunWriter(out, command="train", overwrite=overwrite or (resume and not has_manifest),
+                       resume=resume and has_manifest)
     dataset = SegmentationDataset(images, masks, size=cfg.input_size, mask_size=cfg.output_size,
                                   augment=True, seed=cfg.seed, num_classes=cfg.num_classes)
     for name in dataset.skipped:
@@ -61,9 +71,23 @@ def train(
     if len(dataset.image_sizes) == 1:  # remembered, so segment can refuse other cameras
         cfg = cfg.model_copy(update={"image_size": next(iter(dataset.image_sizes))})
     train_ds, val_ds = split_train_val(dataset, seed=cfg.seed)
-    out.mkdir(parents=True, exist_ok=True)
-    if not (resume and (out / LAST_CHECKPOINT).is_file()):  # a resume checks last.pt first
-        write_resolved_config(out, cfg, name="train_config.yaml")
+    with writer:
+        if not resume:  # a resume keeps the config it started with (checked against last.pt)
+            writer.write_config(cfg, name="train_config.yaml")
+        result = _train_with_progress(cfg, train_ds, val_ds, out, resume, run_training)
+        for name in (LAST_CHECKPOINT, BEST_CHECKPOINT, HISTORY_FILE):
+            if (out / name).is_file():
+                writer.record(name)
+        writer.write_config(cfg, name="train_config.yaml")
+    stop = "stopped early, " if result.stopped_early else ""
+    typer.echo(f"{stop}best epoch {result.best_epoch} -> {result.best_path}")
+
+
+def _train_with_progress(cfg: Any, train_ds: Any, val_ds: Any, out: Path, resume: bool,
+                         run_training: Any) -> Any:
+    """Run the training with a rich progress bar and one line per epoch."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
     with Progress("[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
                   TextColumn("{task.fields[scores]}"), TimeRemainingColumn()) as bar:
         task = bar.add_task(f"training {cfg.model}", total=cfg.epochs, scores="")
@@ -76,9 +100,7 @@ def train(
 
         result = run_training(cfg, train_ds, val_ds, out, resume=resume, progress=report)
         bar.update(task, total=len(result.history), completed=len(result.history))
-    write_resolved_config(out, cfg, name="train_config.yaml")
-    stop = "stopped early, " if result.stopped_early else ""
-    typer.echo(f"{stop}best epoch {result.best_epoch} -> {result.best_path}")
+    return result
 
 
 @app.command()
@@ -102,7 +124,7 @@ def segment(
     --resize: a model trained on one camera's 640x480 frames says little about another camera's
     1280x720. Unreadable images are skipped and listed too; the batch goes on.
     """
-    from agrivision.cli._runs import no_frame_error, record_skips
+    from agrivision.cli._runs import no_frame_error, record_skips, write_run_metrics
     from agrivision.config import load_config
     from agrivision.io.runs import RunWriter
     from agrivision.learn.segmenter import SegmentRunner, load_segmenter
@@ -120,6 +142,7 @@ def segment(
         skipped = record_skips(writer, source.skipped, runner.skipped, dropped=source.dropped)
         if not writer.results:
             raise no_frame_error(images, skipped, "segmented")
+        write_run_metrics(writer, skipped, source.dropped)
     typer.echo(f"segmented {len(writer.results)} images -> {out}")
 
 

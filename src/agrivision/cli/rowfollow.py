@@ -46,7 +46,7 @@ def label(
     """
     from rich.progress import Progress
 
-    from agrivision.cli._runs import no_frame_error, record_skips
+    from agrivision.cli._runs import no_frame_error, record_skips, write_run_metrics
     from agrivision.config import load_config
     from agrivision.geometry import PinholeCamera
     from agrivision.io.masks import overlay
@@ -78,6 +78,7 @@ def label(
         skipped = record_skips(writer, source.skipped, runner.skipped, dropped=source.dropped)
         if not writer.results:
             raise no_frame_error(bag, skipped, "labelled")
+        write_run_metrics(writer, skipped, source.dropped)
     typer.echo(f"labelled {len(writer.results)} frames -> {out}")
 
 
@@ -104,7 +105,7 @@ def guide(
 
     Example: agrivision guide runs/labels/masks --camera realsense_model.xml -o runs/guidance
     """
-    from agrivision.cli._runs import no_frame_error, record_skips
+    from agrivision.cli._runs import no_frame_error, record_skips, write_run_metrics
     from agrivision.config import load_config
     from agrivision.errors import ConfigError
     from agrivision.geometry import PinholeCamera
@@ -138,4 +139,5 @@ def guide(
         skipped = record_skips(writer, frames.skipped, runner.skipped, dropped=frames.dropped)
         if not writer.results:
             raise no_frame_error(source, skipped, "guided")
+        write_run_metrics(writer, skipped, frames.dropped)
     typer.echo(f"guidance for {len(writer.results)} masks -> {out / 'guidance.csv'}")

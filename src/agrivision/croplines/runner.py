@@ -95,9 +95,16 @@ class CropLineRunner:
             raise ConfigError(f"method: expected 'ransac' or 'pf', got {', '.join(self.methods) or 'none'}")
 
     @property
+    def uses_depth(self) -> bool:
+        """Whether the ground plane comes from the depth image (``vegetation.ground``)."""
+        veg = self.config.vegetation
+        return veg.ground == "depth" or (veg.ground == "auto" and veg.method == "nird")
+
+    @property
     def roles(self) -> tuple[str, ...]:
         """Image roles the configured vegetation method needs (the first is the primary)."""
-        return METHOD_ROLES[self.config.vegetation.method]
+        roles = METHOD_ROLES[self.config.vegetation.method]
+        return roles + ("depth",) if self.uses_depth and "depth" not in roles else roles
 
     def source(self, path: str | os.PathLike[str], camera: PinholeCamera | None = None) -> FrameSource:
         """The frame source this runner reads: the vegetation method's images, the CameraInfo
@@ -143,7 +150,6 @@ class CropLineRunner:
             yield FrameLines(frame.index, frame.stamp_ns, frame.name, lines, seg, step)
 
     def _inputs(self, frame: Frame) -> dict[str, Any]:
-        method = self.config.vegetation.method
         primary = self.roles[0]
         camera = frame.camera(primary)
         if camera is None:
@@ -152,8 +158,7 @@ class CropLineRunner:
         inputs: dict[str, Any] = {"camera": camera}
         for role in self.roles:
             inputs[role] = frame.image(role)
-        if method != "nird":  # no depth: the configured mount over flat ground
-            inputs.pop("depth", None)
+        if not self.uses_depth:  # the configured mount over flat ground
             inputs["ground_from_optical"] = self.config.mount.to_mount().base_from_optical
         return inputs
 

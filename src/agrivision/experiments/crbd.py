@@ -66,24 +66,36 @@ def run(data_dir: str | Path, out: str | Path, limit: int | None = None) -> Iter
         raise AgrivisionError(f"{data_dir}: no CRBD image with ground truth found")
     scores: dict[str, float] = {}
     detections: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+    skipped: dict[str, str] = {}
     for image_path, crp_path in items:
-        rgb = read_image(image_path)
-        h, w = rgb.shape[:2]
-        c, d = read_crp(crp_path, image_height=h)
+        try:  # the batch rule: a bad image or ground-truth file is skipped and listed
+            rgb = read_image(image_path)
+            if rgb.ndim != 3:
+                raise AgrivisionError(f"{image_path}: expected an RGB photo, got shape {rgb.shape}")
+            h, w = rgb.shape[:2]
+            c, d = read_crp(crp_path, image_height=h)
+        except AgrivisionError as err:
+            skipped[image_path.name] = " ".join(str(err).split())
+            continue
         det = detect(rgb)
         scores[image_path.stem] = crda(c, d, det, m=ROWS_SCORED, image_width=w)
         gt = gt_columns(c, d, np.arange(-4, 5), w)
         detections[image_path.stem] = (rgb, gt, det)
+    if not scores:
+        raise AgrivisionError(f"{data_dir}: no CRBD image could be scored ({len(skipped)} skipped; first: "
+                              f"{next(iter(skipped.values()))})")
     values = list(scores.values())
     _histogram(out / "crda_histogram.png", values)
     for stem in sorted(scores, key=lambda name: scores[name])[:WORST_SHOWN]:
         rgb, gt, det = detections[stem]
         write_image(out / f"worst_{stem}.png", _overlay(rgb, gt, det))
     metrics = {"crda_mean": statistics.mean(values), "crda_median": statistics.median(values),
-               "n_images": len(values), "per_image": scores}
+               "n_images": len(values), "per_image": scores, "n_skipped": len(skipped), "skipped": skipped}
     write_results(out, metrics, AgrivisionConfig())
+    for name, why in skipped.items():
+        yield f"skipped {name}: {why}"
     yield (f"CRDA mean {metrics['crda_mean']:.3f}, median {metrics['crda_median']:.3f} over "
-           f"{len(values)} images; wrote {out / 'metrics.json'}")
+           f"{len(values)} images ({len(skipped)} skipped); wrote {out / 'metrics.json'}")
 
 
 def _histogram(path: Path, values: list[float]) -> None:

@@ -147,7 +147,11 @@ def run(data_dir: str | Path, out: str | Path, limit: int | None = None) -> Iter
     skipped: dict[str, str] = {}
     shown: dict[str, tuple[NDArray[np.uint8], list[Line2D], Line2D | None]] = {}
     for image_path, label_path in items:
-        rgb, label = read_image(image_path), read_image(label_path)
+        try:  # the batch rule: an unreadable photo or label is skipped and listed
+            rgb, label = read_image(image_path), read_image(label_path)
+        except AgrivisionError as err:
+            skipped[image_path.name] = " ".join(str(err).split())
+            continue
         h, w = rgb.shape[:2]
         if rgb.ndim != 3:
             skipped[image_path.name] = "not an RGB photo"

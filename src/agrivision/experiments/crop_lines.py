@@ -81,7 +81,10 @@ def run(out: str | Path, quick: bool = False, seed: int = 0, crops: tuple[str, .
         d_true = get_preset(crop).field.lane_spacing_m
         r_true, theta_true = _truth(folder)
         for method in SEGMENTATIONS:
-            cfg = config.model_copy(update={"vegetation": VegetationConfig(method=method, seed=seed),
+            # Both columns re-project onto the depth image's ground plane: only the pixel values
+            # differ (NIR x height vs NIR), as in the paper's comparison.
+            cfg = config.model_copy(update={"vegetation": VegetationConfig(method=method, seed=seed,
+                                                                           ground="depth"),
                                             "ransac": ransac_config, "particle_filter": pf_config})
             runner = CropLineRunner(cfg, methods=("ransac", "pf"))
             hits: dict[str, list[dict[str, bool]]] = {"ransac": [], "pf": []}

@@ -29,7 +29,7 @@ from numpy.typing import NDArray
 
 from agrivision.config import AgrivisionConfig
 from agrivision.croplines.vegetation import ndvi, nir_segmentation, threshold_global
-from agrivision.errors import DataFormatError
+from agrivision.errors import AgrivisionError, DataFormatError
 from agrivision.experiments.common import write_results
 from agrivision.io.masks import overlay, read_image, read_mask_png, write_image
 
@@ -118,8 +118,15 @@ def run(data_dir: str | Path, out: str | Path, limit: int | None = None) -> Iter
     samples = list_samples(data)[:limit]
     per_image: dict[str, dict[str, dict[str, float]]] = {}
     worst: tuple[float, str, dict[str, NDArray[np.bool_]]] | None = None
-    for sample in samples:
-        image, (red, nir), truth = read_sample(data, sample)
+    skipped: dict[str, str] = {}
+    for sample in list(samples):
+        try:  # the batch rule: an unreadable image or mask is skipped and listed
+            image, (red, nir), truth = read_sample(data, sample)
+        except AgrivisionError as err:
+            skipped[sample] = " ".join(str(err).split())
+            samples.remove(sample)
+            yield f"skipped {sample}: {skipped[sample]}"
+            continue
         masks = segment(red, nir)
         per_image[sample] = {m: scores(masks[m], truth) for m in METHODS}
         iou = per_image[sample]["ndvi"]["iou"]
@@ -127,7 +134,10 @@ def run(data_dir: str | Path, out: str | Path, limit: int | None = None) -> Iter
             worst = (iou, sample, masks)
         yield (f"{sample}: IoU NDVI {iou:.3f}, NIR {per_image[sample]['nir']['iou']:.3f} "
                f"(vegetation {truth.mean():.1%})")
-    metrics: dict[str, Any] = {"n_images": len(samples), "threshold": "otsu", "per_image": per_image}
+    if not samples:
+        raise AgrivisionError(f"{data_dir}: no CWFID sample could be read ({len(skipped)} skipped)")
+    metrics: dict[str, Any] = {"n_images": len(samples), "threshold": "otsu", "per_image": per_image,
+                               "n_skipped": len(skipped), "skipped": skipped}
     for m in METHODS:
         metrics[m] = {}
         for key in ("iou", "precision", "recall"):

@@ -179,13 +179,20 @@ def fit_line_ransac(
         The refined line and an ``(N,)`` inlier mask.
     """
     p = _points(points)
-    result = ransac(p, 2, _line_hypotheses, _line_distances, _line_refit, threshold, iterations, rng,
-                    refinements=2)
+    if iterations < 1:
+        raise GeometryError(f"iterations: expected >= 1, got {iterations}")
+    gen = np.random.default_rng(rng)
+    # Each pair's first points, then its second points (the stream the crop-line figures were
+    # measured with; any uniform pairs would do).
+    pairs = np.stack([gen.integers(0, len(p), iterations), gen.integers(0, len(p), iterations)], axis=1)
+    # One refit, then a second one only when the refit gathers at least the pair's inliers.
+    result = ransac(p, 2, _line_hypotheses, _line_distances, _line_refit, threshold, iterations, gen,
+                    refinements=2, keep_support=True, sample_indices=pairs)
     if result.hypothesis_inliers < max(min_inliers, 2):
         raise GeometryError(f"RANSAC found {result.hypothesis_inliers} inliers, expected at least "
                             f"{min_inliers}")
     normal_x, normal_y, r = result.params
-    return Line2D(float(r), float(np.arctan2(normal_y, normal_x))), result.inliers
+    return Line2D(float(r), float(np.arctan2(normal_y, normal_x))), result.support
 
 
 def _line_hypotheses(samples: FloatArray) -> tuple[FloatArray, BoolArray]:

@@ -38,11 +38,14 @@ class RansacResult:
 
     Attributes:
         params: ``(P,)`` model parameters after refinement.
+        support: ``(N,)`` the points the model was last fitted to (the hypothesis' inliers when
+            no refinement ran).
         inliers: ``(N,)`` points within the threshold of the refined model.
         hypothesis_inliers: inliers of the best minimal-sample hypothesis (on the scored subset).
     """
 
     params: FloatArray
+    support: BoolArray
     inliers: BoolArray
     hypothesis_inliers: int
 
@@ -50,7 +53,8 @@ class RansacResult:
 def ransac(points: FloatArray, sample_size: int, hypotheses: Hypotheses, distances: Distances,
            refit: Refit, threshold: float, iterations: int,
            rng: np.random.Generator | int | None = 0, *, max_points: int | None = None,
-           refinements: int = 1, min_refit_points: int | None = None) -> RansacResult:
+           refinements: int = 1, min_refit_points: int | None = None,
+           keep_support: bool = False, sample_indices: NDArray[np.integer] | None = None) -> RansacResult:
     """Fit a model to ``(N, D)`` finite points by RANSAC.
 
     Args:
@@ -62,8 +66,13 @@ def ransac(points: FloatArray, sample_size: int, hypotheses: Hypotheses, distanc
         rng: generator or seed (same seed, same model).
         max_points: score hypotheses on a random subset of at most this many points (the
             refinement always uses all points); None: all points.
-        refinements: rounds of (select inliers of the current model, refit to them).
-        min_refit_points: a round with fewer inliers stops refining (default ``sample_size``).
+        refinements: rounds of (refit to the current support, take the refit's inliers as the
+            new support); refining stops when the support has fewer than ``min_refit_points``.
+        min_refit_points: default ``sample_size``.
+        keep_support: also stop when a refit would hold fewer points than its support (the
+            model is then the last refit, fitted to that support).
+        sample_indices: ``(K, s)`` minimal samples drawn by the caller (indices into the scored
+            points); None draws ``iterations`` uniform samples from ``rng``.
 
     Returns:
         A :class:`RansacResult`.
@@ -81,7 +90,9 @@ def ransac(points: FloatArray, sample_size: int, hypotheses: Hypotheses, distanc
     subset = p
     if max_points is not None and len(p) > max_points:
         subset = p[gen.choice(len(p), max_points, replace=False)]
-    samples = subset[gen.integers(0, len(subset), size=(iterations, sample_size))]  # (K, s, D)
+    if sample_indices is None:
+        sample_indices = gen.integers(0, len(subset), size=(iterations, sample_size))
+    samples = subset[np.asarray(sample_indices)]  # (K, s, D)
     params, ok = hypotheses(samples)
     if not np.any(ok):
         raise GeometryError("RANSAC: every sample was degenerate (coincident or collinear points)")
@@ -91,12 +102,16 @@ def ransac(points: FloatArray, sample_size: int, hypotheses: Hypotheses, distanc
     best = int(np.argmax(counts))
     model = params[best]
     minimum = sample_size if min_refit_points is None else min_refit_points
+    support = fitted = distances(model[None], p)[:, 0] <= threshold
     for _ in range(refinements):
-        inliers = distances(model[None], p)[:, 0] <= threshold
-        if np.count_nonzero(inliers) < minimum:
+        if np.count_nonzero(support) < minimum:
             break
-        model = refit(p[inliers])
-    return RansacResult(model, distances(model[None], p)[:, 0] <= threshold, int(counts[best]))
+        model, fitted = refit(p[support]), support
+        refined = distances(model[None], p)[:, 0] <= threshold
+        if keep_support and np.count_nonzero(refined) < np.count_nonzero(support):
+            break
+        support = refined
+    return RansacResult(model, fitted, distances(model[None], p)[:, 0] <= threshold, int(counts[best]))
 
 
 __all__ = ["RansacResult", "ransac"]

@@ -1231,6 +1231,10 @@ class BagWriter:
         try:
             writer.close()
             staged = self._tmpdir / self.path.name
+            if self.format == "mcap":  # rosbags leaves chunk CRCs at 0 ("not computed")
+                from agrivision.io.mcap_crc import fill_chunk_crcs
+
+                fill_chunk_crcs(staged)
             if self.path.exists():
                 raise BagError(f"{self.path}: appeared while writing; refusing to overwrite it")
             os.rename(staged, self.path)

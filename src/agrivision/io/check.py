@@ -40,6 +40,7 @@ def check_bag(path: str | os.PathLike[str], topics: Sequence[str] | None = None,
             zero focal length, corrupt data, image / camera_info size mismatch).
     """
     counts: dict[str, int] = {}
+    check_mcap_crcs(path)
     with BagReader(path) as bag:
         selected = list(topics) if topics else None
         for record in bag.messages(selected):
@@ -67,3 +68,22 @@ def check_bag(path: str | os.PathLike[str], topics: Sequence[str] | None = None,
                         f"{cam.width}x{cam.height} px")
                 frames[rec.topic] = frames.get(rec.topic, 0) + 1
     return BagCheck(messages=counts, frames_checked=frames)
+
+
+def check_mcap_crcs(path: str | os.PathLike[str]) -> None:
+    """MCAP chunks carry a CRC-32 of their data (agrivision writes it): a mismatch names the
+    chunk, its topics and the indices of the messages it holds."""
+    from pathlib import Path
+
+    from agrivision.io.mcap_crc import verify_chunk_crcs
+
+    p = Path(path)
+    if not (p.suffix == ".mcap" or (p.is_dir() and any(p.glob("*.mcap")))):
+        return
+    bad = verify_chunk_crcs(p)
+    if bad:
+        chunk = bad[0]
+        spans = ", ".join(f"'{t}' messages {a}-{b}" for t, (a, b) in chunk.topics.items())
+        raise BagError(f"{path}: chunk {chunk.index} fails its CRC check (corrupt data) in bag messages "
+                       f"{chunk.first_message}-{chunk.last_message}: {spans}"
+                       + (f"; {len(bad) - 1} more corrupt chunks" if len(bad) > 1 else ""))

@@ -254,6 +254,9 @@ def _read_geojson(path: Path, origin: LocalENU | None) -> RowMap:
     features = doc.get("features")
     if not isinstance(features, list):
         raise DataFormatError(f"{path}: expected 'features' to be a list")
+    if not features:
+        raise DataFormatError(f"{path}: the FeatureCollection has no features; expected one "
+                              "LineString per crop row")
 
     file_origin, spacing = (None, None)
     if doc.get(META_KEY) is not None:

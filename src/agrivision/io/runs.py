@@ -69,6 +69,18 @@ def _read_manifest(out_dir: Path) -> dict[str, Any] | None:
     return data
 
 
+def mark_run(out_dir: str | os.PathLike[str], command: str, files: list[str], complete: bool) -> None:
+    """Write the manifest of a folder filled by writers of their own (a simulated episode: the
+    bag, truth and row map): ``complete=False`` before the first file, ``True`` after the last,
+    so an interrupted run is recognisable (:func:`is_complete_run`)."""
+    out = Path(out_dir)
+    old = _read_manifest(out) if (out / MANIFEST_NAME).is_file() else None
+    started = old["started"] if old and not old.get("complete") and "started" in old else _now()
+    manifest = {"agrivision": agrivision.__version__, "command": command, "started": started,
+                "finished": _now() if complete else None, "complete": complete, "files": list(files)}
+    write_text_atomic(out / MANIFEST_NAME, json.dumps(manifest, indent=2) + "\n")
+
+
 def is_complete_run(out_dir: str | os.PathLike[str]) -> bool:
     """Whether ``out_dir`` holds a run that closed cleanly (manifest present, ``complete`` true)."""
     try:
@@ -88,6 +100,8 @@ class RunWriter:
         out_dir: the output folder (created at the first write).
         overwrite: allow a non-empty folder; files a previous run listed are deleted at the
             first write, any other file is kept.
+        resume: continue the agrivision run in the folder: its files are kept and stay listed;
+            refused when the folder holds no run manifest (nothing to resume).
         command: the command line, recorded in the manifest.
         results_name: file of the results table.
         flush_interval_s: the tables and the manifest are rewritten at most this often
@@ -99,7 +113,8 @@ class RunWriter:
     """
 
     def __init__(self, out_dir: str | os.PathLike[str], *, overwrite: bool = False, command: str = "",
-                 results_name: str = "results.csv", flush_interval_s: float = 2.0) -> None:
+                 results_name: str = "results.csv", flush_interval_s: float = 2.0,
+                 resume: bool = False) -> None:
         self.out_dir = Path(out_dir)
         self.command = command
         self.results_name = self._rel(results_name)
@@ -113,7 +128,16 @@ class RunWriter:
         self._started = _now()
         self._last_flush = time.monotonic()
         self._stale: list[str] = []
-        self._validate(overwrite)
+        if resume and overwrite:
+            raise ConfigError(f"{self.out_dir}: --resume and --overwrite exclude each other")
+        if resume:
+            old = _read_manifest(self.out_dir) if self.out_dir.is_dir() else None
+            if old is None:
+                raise ConfigError(f"{self.out_dir}: nothing to resume (no agrivision run in the folder)")
+            self._written = [str(f) for f in old["files"]]
+        self._validate(overwrite or resume)
+        if resume:
+            self._stale = []  # a resumed run keeps what the run before wrote
 
     def _validate(self, overwrite: bool) -> None:
         out = self.out_dir

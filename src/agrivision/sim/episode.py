@@ -30,6 +30,7 @@ from agrivision.io.atomic import write_text_atomic
 from agrivision.io.bags import BagWriter
 from agrivision.io.masks import write_label_png16, write_mask_png
 from agrivision.io.rowmap import write_rowmap_geojson
+from agrivision.io.runs import MANIFEST_NAME, mark_run
 from agrivision.io.sync import Trajectory
 from agrivision.sim.field import Field as SimField
 from agrivision.sim.field import FieldSpec, build_field
@@ -133,7 +134,7 @@ def prepare_output(out_dir: Path, overwrite: bool) -> None:
     if out_dir.is_dir() and any(out_dir.iterdir()):
         if not overwrite:
             raise ConfigError(f"{out_dir}: output folder exists and is not empty (use --overwrite)")
-        for name in layout.EPISODE_ENTRIES:
+        for name in (*layout.EPISODE_ENTRIES, MANIFEST_NAME):
             entry = out_dir / name
             if entry.is_dir() and not entry.is_symlink():
                 shutil.rmtree(entry)
@@ -190,6 +191,7 @@ def simulate_episode(
     except ConfigError:
         sensor_traj = traj
     prepare_output(out, overwrite)
+    mark_run(out, "sim field", list(layout.EPISODE_ENTRIES), complete=False)  # until the last file
     origin = LocalENU(*spec.origin)
     g = config.gnss
     gnss = simulate_gnss(sensor_traj, origin, g.rate_hz, g.horizontal_sigma_m, g.vertical_sigma_m,
@@ -238,6 +240,7 @@ def simulate_episode(
         for _, write in events[pending:]:
             write(bag)
     _write_truth_poses(truth, traj, stamps, origin)
+    mark_run(out, "sim field", [e for e in layout.EPISODE_ENTRIES if (out / e).exists()], complete=True)
     return EpisodeSummary(out, spec.frames, row, field.scene.n_triangles), renderings
 
 

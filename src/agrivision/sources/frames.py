@@ -54,6 +54,7 @@ from agrivision.io.bags import (
 from agrivision.io.detect import BAG_SUFFIXES
 from agrivision.io.episode import BAG_DIR
 from agrivision.io.masks import read_image, read_mask_png
+from agrivision.io.runs import MANIFEST_NAME, is_complete_run
 from agrivision.io.sync import DEFAULT_MAX_GAP_S, Trajectory, pose_at_ns, query_status
 from agrivision.io.trajectories import read_trajectory
 from agrivision.sources.poses import (
@@ -247,6 +248,9 @@ class FrameSource:
             raise SyncError(f"time_source: expected 'header' or 'receive', got '{time_source}'")
         if not fps > 0 or max_buffer < 1:
             raise SyncError(f"fps / max_buffer: expected > 0 and >= 1, got {fps}, {max_buffer}")
+        if (Path(path) / MANIFEST_NAME).is_file() and not is_complete_run(path):
+            raise DataFormatError(f"{path}: the episode or run is incomplete (its writer was interrupted); "
+                                  "write it again with --overwrite")
         self.kind = source_kind(path)
         self.path = Path(path) / BAG_DIR if self.kind == "episode" else Path(path)
         self.roles = dict(roles)
