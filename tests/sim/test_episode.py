@@ -15,6 +15,7 @@ from agrivision.io import episode as layout
 from agrivision.io.bags import BagReader, ImageMsg
 from agrivision.io.masks import read_label_png16, read_mask_png
 from agrivision.io.rowmap import read_rowmap
+from agrivision.io.runs import MANIFEST_NAME
 from agrivision.sim.episode import EpisodeSpec, simulate_episode
 from agrivision.sources.frames import FrameSource, PoseSpec
 from agrivision.sources.poses import trajectory_from_bag
@@ -24,8 +25,9 @@ runner = CliRunner()
 
 
 def _digest(folder: Path) -> dict[str, str]:
+    """Hashes of the episode's files; the run manifest (start / end times) is not the episode."""
     return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(folder.rglob("*")) if p.is_file()}
+            for p in sorted(folder.rglob("*")) if p.is_file() and p.name != MANIFEST_NAME}
 
 
 @pytest.fixture(scope="module")

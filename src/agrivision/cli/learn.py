@@ -49,7 +49,7 @@ def train(
     from agrivision.errors import ConfigError
     from agrivision.io.runs import MANIFEST_NAME, RunWriter
     from agrivision.learn.data import SegmentationDataset, split_train_val
-    from agrivision.learn.train import BEST_CHECKPOINT, HISTORY_FILE, LAST_CHECKPOINT
+    from agrivision.learn.train import BEST_CHECKPOINT, HISTORY_FILE, LAST_CHECKPOINT, check_train_config
     from agrivision.learn.train import train as run_training
 
     options = {"model": model, "epochs": epochs, "input_size": input_size,
@@ -71,6 +71,7 @@ def train(
     if len(dataset.image_sizes) == 1:  # remembered, so segment can refuse other cameras
         cfg = cfg.model_copy(update={"image_size": next(iter(dataset.image_sizes))})
     train_ds, val_ds = split_train_val(dataset, seed=cfg.seed)
+    check_train_config(cfg)  # before the folder is touched
     with writer:
         if not resume:  # a resume keeps the config it started with (checked against last.pt)
             writer.write_config(cfg, name="train_config.yaml")

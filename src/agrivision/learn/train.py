@@ -96,6 +96,34 @@ def _model_for(config: TrainConfig) -> nn.Module:
                        pretrained=config.pretrained, output_size=config.output_size)
 
 
+def check_train_config(config: TrainConfig) -> None:
+    """Build the configured network and check its sizes (:func:`check_model_sizes`)."""
+    check_model_sizes(config, _model_for(config))
+
+
+def check_model_sizes(config: TrainConfig, model: nn.Module) -> None:
+    """Refuse an ``input_size`` / ``output_size`` the network cannot take or give: one forward
+    pass of a blank image, before any training time is spent.
+
+    Raises:
+        ConfigError: naming both sizes and the model.
+    """
+    was_training = model.training
+    model.eval()
+    try:
+        with torch.no_grad():
+            out = model(torch.zeros(1, 3, *config.input_size))
+    except RuntimeError as err:
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise ConfigError(f"train.input_size {tuple(config.input_size)}: the {config.model} network cannot "
+                          f"take it ({first})") from err
+    finally:
+        model.train(was_training)
+    if tuple(out.shape[-2:]) != tuple(config.output_size):
+        raise ConfigError(f"train.output_size {tuple(config.output_size)}: the {config.model} network gives "
+                          f"{tuple(out.shape[-2:])} for input_size {tuple(config.input_size)}")
+
+
 def _set_epoch(ds: Dataset, epoch: int) -> None:
     base = getattr(ds, "dataset", ds)  # a Subset wraps the dataset
     if hasattr(base, "set_epoch"):
@@ -207,6 +235,7 @@ def train(config: TrainConfig, train_ds: Dataset, val_ds: Dataset,
     last_path, best_path = out / LAST_CHECKPOINT, out / BEST_CHECKPOINT
     torch.manual_seed(config.seed)
     model = _model_for(config)
+    check_model_sizes(config, model)
     optimizer = _make_optimizer(config, model)
     history: list[dict[str, float]] = []
     best_epoch, best_val, since_best, start = 0, math.inf, 0, 0
