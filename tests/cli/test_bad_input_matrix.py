@@ -228,3 +228,47 @@ def test_a_drive_without_vegetation_says_so(tmp_path: Path) -> None:
     assert result.exit_code == 0, result.output
     assert "3 of them without rows" in result.stdout and "no rows found in any frame" in result.stderr
     assert json.loads((out / "metrics.json").read_text())["frames.without_rows"] == 3
+
+
+def test_real_data_experiments_skip_bad_files(shared_datasets: Path, tmp_path: Path) -> None:
+    """CRBD with a truncated JPEG and a malformed .crp, CRDLD with an unreadable photo: each
+    bad file is skipped and listed, the rest is scored (copies of three real images in tmp)."""
+    import shutil
+
+    crbd = shared_datasets / "crbd" / "CRBD"
+    if not crbd.is_dir() or not (shared_datasets / "crdld" / "CRDLDv2").is_dir():
+        pytest.skip("CRBD / CRDLD not in the shared datasets")
+    fake = tmp_path / "crbd" / "CRBD"
+    (fake / "Images").mkdir(parents=True)
+    (fake / "GT data").mkdir()
+    images = sorted((crbd / "Images").glob("*.jpg"))[:3]
+    for img in images:
+        shutil.copy(img, fake / "Images" / img.name)
+        shutil.copy(next((crbd / "GT data").glob(f"{img.stem}.crp")), fake / "GT data" / f"{img.stem}.crp")
+    jpeg = images[0].read_bytes()
+    (fake / "Images" / "truncated.jpg").write_bytes(jpeg[: len(jpeg) // 3])
+    shutil.copy(next((crbd / "GT data").glob(f"{images[0].stem}.crp")), fake / "GT data" / "truncated.crp")
+    shutil.copy(images[1], fake / "Images" / "malformed.jpg")
+    (fake / "GT data" / "malformed.crp").write_text("1.0 2.0\nnot numbers\n")
+    result = runner.invoke(app, ["experiment", "crbd", "--data", str(tmp_path / "crbd"),
+                                 "-o", str(tmp_path / "o")])
+    assert result.exit_code == 0, result.output
+    metrics = json.loads((tmp_path / "o" / "metrics.json").read_text())
+    assert metrics["n_images"] == 3 and metrics["n_skipped"] == 2
+    skipped = {k.removeprefix("skipped."): v for k, v in metrics.items() if k.startswith("skipped.")}
+    assert set(skipped) == {"truncated.jpg", "malformed.jpg"}  # metrics.json keys are flat, dotted
+    assert "skipped malformed.jpg" in result.stdout and "malformed.crp" in skipped["malformed.jpg"]
+
+    crdld = shared_datasets / "crdld" / "CRDLDv2" / "Test Dataset"
+    fake = tmp_path / "crdld"
+    (fake / "image").mkdir(parents=True)
+    (fake / "label").mkdir()
+    photos = sorted((crdld / "image").glob("*.jpg"), key=lambda p: (len(p.stem), p.stem))[:2]
+    for p in photos:
+        shutil.copy(p, fake / "image" / p.name)
+        shutil.copy(crdld / "label" / p.name, fake / "label" / p.name)
+    (fake / "image" / "999.jpg").write_bytes(b"\xff\xd8\xff not an image")
+    shutil.copy(crdld / "label" / photos[0].name, fake / "label" / "999.jpg")
+    result = runner.invoke(app, ["experiment", "crdld", "--data", str(fake), "-o", str(tmp_path / "d")])
+    assert result.exit_code == 0, result.output
+    assert "skipped 999.jpg" in result.stdout

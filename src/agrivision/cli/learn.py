@@ -144,7 +144,7 @@ def segment(
         if not writer.results:
             raise no_frame_error(images, skipped, "segmented")
         write_run_metrics(writer, skipped, source.dropped)
-    typer.echo(f"segmented {len(writer.results)} images -> {out}")
+    typer.echo(f"segmented {len(writer.results)} images ({len(skipped)} skipped) -> {out}")
 
 
 @app.command("export-onnx")

@@ -79,7 +79,7 @@ def label(
         if not writer.results:
             raise no_frame_error(bag, skipped, "labelled")
         write_run_metrics(writer, skipped, source.dropped)
-    typer.echo(f"labelled {len(writer.results)} frames -> {out}")
+    typer.echo(f"labelled {len(writer.results)} frames ({len(skipped)} skipped) -> {out}")
 
 
 # --------------------------------------------------------------------------- guide
@@ -140,4 +140,4 @@ def guide(
         if not writer.results:
             raise no_frame_error(source, skipped, "guided")
         write_run_metrics(writer, skipped, frames.dropped)
-    typer.echo(f"guidance for {len(writer.results)} masks -> {out / 'guidance.csv'}")
+    typer.echo(f"guidance for {len(writer.results)} masks ({len(skipped)} skipped) -> {out / 'guidance.csv'}")
