@@ -17,38 +17,23 @@ import numpy as np
 import pytest
 import torch
 import yaml
+from drive_helpers import CAM, T0, write_gnss_drive, write_row_map
 from typer.testing import CliRunner
 
 from agrivision.cli import app
-from agrivision.geometry import SE3, LocalENU, PinholeCamera
+from agrivision.geometry import PinholeCamera
 from agrivision.io.bags import BagWriter
 from agrivision.io.masks import write_image, write_mask_png
-from agrivision.io.rowmap import rowmap_from_arrays, write_rowmap_geojson
 
 runner = CliRunner()
-T0 = 1_700_000_000_000_000_000
-ORIGIN = LocalENU(59.66, 10.78, 95.0)
-CAM = PinholeCamera(612.605, 612.605, 324.919, 238.484, 640, 480).scaled(80, 60)
 
 
 @pytest.fixture(scope="module")
 def data(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """Inputs shared by the matrix: a labelled drive, a row map, images, masks, a trained model."""
     root = tmp_path_factory.mktemp("inputs")
-    with BagWriter(root / "drive", format="mcap") as bag:
-        for k in range(12):
-            t = T0 + int(k * 1e9 / 6)
-            bag.write_camera_info("/camera/color/camera_info", t, CAM)
-            bag.write_image("/camera/color/image_raw", t, np.zeros((60, 80, 3), np.uint8))
-        for k in range(21):
-            ts = k / 10
-            lat, lon, alt = ORIGIN.to_geodetic([0.5 * ts, 0.1, 0.0])
-            bag.write_navsatfix("/gnss/fix", T0 + int(ts * 1e9), float(lat), float(lon), float(alt))
-            bag.write_imu("/gnss/heading", T0 + int(ts * 1e9), SE3.from_rpy(yaw=0.03).quat)
-    xs = np.arange(-5.0, 30.0, 1.0)
-    rows = {i: np.stack([xs, np.full(xs.size, (i - 2) * 1.25), np.zeros(xs.size)], 1) for i in range(5)}
-    write_rowmap_geojson(root / "rows.geojson",
-                         rowmap_from_arrays(rows, 0.6, origin=ORIGIN, lane_spacing_m=1.25))
+    write_gnss_drive(root / "drive", 12)
+    write_row_map(root / "rows.geojson", 30.0)
     (root / "empty.geojson").write_text(json.dumps({"type": "FeatureCollection", "features": []}))
     (root / "cam.yaml").write_text(yaml.safe_dump(CAM.to_camera_info_dict()))
     for k in range(6):

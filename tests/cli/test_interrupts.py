@@ -17,19 +17,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from drive_helpers import write_gnss_drive, write_row_map
 
 from agrivision.errors import DataFormatError
-from agrivision.geometry import SE3, LocalENU, PinholeCamera
-from agrivision.io.bags import BagWriter
 from agrivision.io.masks import read_mask_png, write_image, write_mask_png
-from agrivision.io.rowmap import rowmap_from_arrays, write_rowmap_geojson
 from agrivision.io.runs import MANIFEST_NAME, is_complete_run
 from agrivision.sources.frames import FrameSource
 
 AGRIVISION = shutil.which("agrivision", path=str(Path(sys.executable).parent)) or shutil.which("agrivision")
-T0 = 1_700_000_000_000_000_000
-ORIGIN = LocalENU(59.66, 10.78, 95.0)
-CAM = PinholeCamera(612.605, 612.605, 324.919, 238.484, 640, 480).scaled(80, 60)
 TIMEOUT_S = 120
 
 
@@ -70,20 +65,8 @@ def _assert_interrupted(result: subprocess.CompletedProcess[str], folder: Path) 
 def test_interrupted_label_keeps_finished_masks(tmp_path: Path) -> None:
     bag = tmp_path / "drive"
     frames = 400
-    with BagWriter(bag, format="mcap") as writer:
-        for k in range(frames):
-            t = T0 + int(k * 1e9 / 6)
-            writer.write_camera_info("/camera/color/camera_info", t, CAM)
-            writer.write_image("/camera/color/image_raw", t, np.zeros((60, 80, 3), np.uint8))
-        for k in range(frames * 10 // 6 + 11):
-            ts = k / 10
-            lat, lon, alt = ORIGIN.to_geodetic([0.5 * ts, 0.1, 0.0])
-            writer.write_navsatfix("/gnss/fix", T0 + int(ts * 1e9), float(lat), float(lon), float(alt))
-            writer.write_imu("/gnss/heading", T0 + int(ts * 1e9), SE3.from_rpy(yaw=0.03).quat)
-    xs = np.arange(-5.0, 60.0, 1.0)
-    rows = {i: np.stack([xs, np.full(xs.size, (i - 2) * 1.25), np.zeros(xs.size)], 1) for i in range(5)}
-    rowmap = tmp_path / "rows.geojson"
-    write_rowmap_geojson(rowmap, rowmap_from_arrays(rows, 0.6, origin=ORIGIN, lane_spacing_m=1.25))
+    write_gnss_drive(bag, frames)
+    rowmap = write_row_map(tmp_path / "rows.geojson", 60.0)
     out = tmp_path / "labels"
     args = ["label", str(bag), "--rowmap", str(rowmap), "-o", str(out)]
     result = _interrupt_when(args, lambda: (out / "masks" / "000030.png").is_file())
