@@ -76,9 +76,9 @@ def train(
         if not resume:  # a resume keeps the config it started with (checked against last.pt)
             writer.write_config(cfg, name="train_config.yaml")
         result = _train_with_progress(cfg, train_ds, val_ds, out, resume, run_training)
-        for name in (LAST_CHECKPOINT, BEST_CHECKPOINT, HISTORY_FILE):
-            if (out / name).is_file():
-                writer.record(name)
+        for produced in (LAST_CHECKPOINT, BEST_CHECKPOINT, HISTORY_FILE):
+            if (out / produced).is_file():
+                writer.record(produced)
         writer.write_config(cfg, name="train_config.yaml")
     stop = "stopped early, " if result.stopped_early else ""
     typer.echo(f"{stop}best epoch {result.best_epoch} -> {result.best_path}")

@@ -149,8 +149,8 @@ def run(data_dir: str | Path, out: str | Path, limit: int | None = None) -> Iter
     for image_path, label_path in items:
         try:  # the batch rule: an unreadable photo or label is skipped and listed
             rgb, label = read_image(image_path), read_image(label_path)
-        except AgrivisionError as err:
-            skipped[image_path.name] = " ".join(str(err).split())
+        except AgrivisionError as problem:
+            skipped[image_path.name] = " ".join(str(problem).split())
             continue
         h, w = rgb.shape[:2]
         if rgb.ndim != 3:

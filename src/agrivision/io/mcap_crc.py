@@ -18,6 +18,7 @@ from __future__ import annotations
 import os
 import struct
 import zlib
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -43,7 +44,8 @@ class BadChunk:
     topics: dict[str, tuple[int, int]]
 
 
-def _records(data: bytes | memoryview, start: int, end: int):
+def _records(data: bytes | bytearray | memoryview, start: int,
+             end: int) -> Iterator[tuple[int, int, int]]:
     """``(opcode, body_offset, body_length)`` of the records in ``data[start:end]``."""
     pos = start
     while pos + _HEADER.size <= end:
@@ -55,7 +57,7 @@ def _records(data: bytes | memoryview, start: int, end: int):
         pos = body + length
 
 
-def _chunk_records(data: bytes | memoryview, body: int) -> tuple[int, int, int, int, str]:
+def _chunk_records(data: bytes | bytearray | memoryview, body: int) -> tuple[int, int, int, int, str]:
     """``(crc_offset, stored_crc, records_offset, records_length, compression)`` of a chunk."""
     _, _, _, crc = _CHUNK_FIXED.unpack_from(data, body)
     pos = body + _CHUNK_FIXED.size
@@ -113,7 +115,8 @@ def verify_chunk_crcs(path: str | os.PathLike[str]) -> list[BadChunk]:
                 continue
             _, crc, records_at, records_length, compression = _chunk_records(data, body)
             records = data[records_at:records_at + records_length]
-            first, spans = message, {}
+            first = message
+            spans: dict[str, tuple[int, int]] = {}
             for inner, ibody, _ in _records(records, 0, len(records)):
                 if inner == CHANNEL:
                     cid, _ = struct.unpack_from("<HH", records, ibody)
