@@ -257,3 +257,22 @@ def test_real_data_experiments_skip_bad_files(shared_datasets: Path, tmp_path: P
     result = runner.invoke(app, ["experiment", "crdld", "--data", str(fake), "-o", str(tmp_path / "d")])
     assert result.exit_code == 0, result.output
     assert "skipped 999.jpg" in result.stdout
+
+
+def test_truncated_mcap_and_foreign_episode_folders(data: Path, tmp_path: Path) -> None:
+    bag = tmp_path / "cut"
+    with BagWriter(bag, format="mcap") as writer:
+        for k in range(5):
+            writer.write_image("/camera/color/image_raw", T0 + k * 10**8, np.full((60, 80, 3), k, np.uint8))
+    mcap = next(bag.glob("*.mcap"))
+    mcap.write_bytes(mcap.read_bytes()[: mcap.stat().st_size // 2])  # a recorder killed mid-write
+    result = runner.invoke(app, ["info", str(bag), "--check"])
+    assert result.exit_code == 2 and "Traceback" not in result.output
+    assert "truncated or corrupt" in result.stderr.strip().splitlines()[-1]
+    # --overwrite on a folder whose bag/ agrivision did not write: refused, nothing deleted.
+    recordings = tmp_path / "recordings"
+    (recordings / "bag").mkdir(parents=True)
+    (recordings / "bag" / "field_day.mcap").write_bytes(b"precious")
+    refused = runner.invoke(app, ["sim", "field", "--frames", "1", "-o", str(recordings), "--overwrite"])
+    assert refused.exit_code == 2 and "no agrivision manifest" in refused.stderr
+    assert (recordings / "bag" / "field_day.mcap").read_bytes() == b"precious"

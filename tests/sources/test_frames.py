@@ -273,3 +273,41 @@ def test_tf_chain_poses_frames(tmp_path: Path, fmt: str) -> None:
     np.testing.assert_allclose((back[0].pose @ got[0].pose).matrix, np.eye(4), atol=1e-3)
     with pytest.raises(SyncError, match="no chain of transforms from 'map' to 'camera'"):
         FrameSource(path, {"rgb": "/cam/image"}, pose=PoseSpec(tf_frames=("map", "camera")))
+
+
+def test_folder_roles_read_as_their_sensors_and_in_numeric_order(tmp_path: Path) -> None:
+    """A NIR folder with depth/ beside it: NIR as one band, depth PNGs as millimetres -> metres
+    (0 = no return), files in numeric order, frame numbers as stamps (a gap stays a gap)."""
+    from PIL import Image
+
+    nir, depth = tmp_path / "nir", tmp_path / "nir" / "depth"
+    depth.mkdir(parents=True)
+    for number in (2, 10, 3):
+        write_image(nir / f"{number}.png", np.full((24, 32, 3), number, np.uint8))
+        mm = np.full((24, 32), 1000 + number, np.uint16)
+        mm[0, 0] = 0
+        Image.fromarray(mm).save(depth / f"{number}.png")
+    got = list(FrameSource(nir, {"nir": ".", "depth": "depth"}, fps=10.0))
+    assert [f.name for f in got] == ["2", "3", "10"]
+    assert [f.stamp_ns for f in got] == [200_000_000, 300_000_000, 1_000_000_000]
+    frame = got[2]
+    assert frame.image("nir").shape == (24, 32) and frame.image("nir")[5, 5] == 10
+    d = frame.image("depth")
+    assert d.dtype == np.float32 and np.isnan(d[0, 0]) and d[5, 5] == pytest.approx(1.010)
+
+
+def test_duplicate_gnss_fix_stamps_are_kept_once(tmp_path: Path) -> None:
+    from agrivision.geometry.geodesy import LocalENU
+
+    bag = tmp_path / "dup"
+    origin = LocalENU(52.0, 13.0, 40.0)
+    with BagWriter(bag) as writer:
+        for ms in IMAGE_TIMES_MS:
+            writer.write_image("/cam/image", T0 + ms * MS, image_at(ms))
+        for ms in range(0, 1000, 50):
+            for _ in range(2 if ms == 300 else 1):  # a driver that publishes one fix twice
+                writer.write_navsatfix("/gps/fix", T0 + ms * MS, 52.0, 13.0, 40.0)
+            writer.write_imu("/gps/heading", T0 + ms * MS, yaw_quat(np.array(0.1)))
+    got = list(FrameSource(bag, {"rgb": "/cam/image"}, max_gap_s=0.2,
+                           pose=PoseSpec(gnss_topic="/gps/fix", heading_topic="/gps/heading", origin=origin)))
+    assert len(got) == len(IMAGE_TIMES_MS)

@@ -75,10 +75,11 @@ def train(
     with writer:
         if not resume:  # a resume keeps the config it started with (checked against last.pt)
             writer.write_config(cfg, name="train_config.yaml")
-        result = _train_with_progress(cfg, train_ds, val_ds, out, resume, run_training)
+        # Listed before they exist, so an interrupted run's checkpoints belong to the run.
         for produced in (LAST_CHECKPOINT, BEST_CHECKPOINT, HISTORY_FILE):
-            if (out / produced).is_file():
-                writer.record(produced)
+            writer.path(produced)  # refuses a foreign file of that name
+            writer.record(produced)
+        result = _train_with_progress(cfg, train_ds, val_ds, out, resume, run_training)
         writer.write_config(cfg, name="train_config.yaml")
     stop = "stopped early, " if result.stopped_early else ""
     typer.echo(f"{stop}best epoch {result.best_epoch} -> {result.best_path}")

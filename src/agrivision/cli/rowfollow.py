@@ -118,8 +118,9 @@ def guide(
         raise ConfigError(f"--fps: expected a frame rate > 0, got {fps}")
     cfg = load_config(config, {"topics": {"mask": topic}} if topic is not None else None)
     full = PinholeCamera.from_file(camera) if camera is not None else None
-    if full is None and camera_info_topic is not None and source_kind(source) != "folder":
-        with BagReader(source) as bag:
+    kind = source_kind(source)
+    if full is None and camera_info_topic is not None and kind != "folder":
+        with BagReader(source / "bag" if kind == "episode" else source) as bag:
             full = bag.read_camera_info(camera_info_topic).camera
     runner = GuidanceRunner(cfg, full, use_filter=filter, fps=fps)
     if full is None:

@@ -84,6 +84,6 @@ def check_mcap_crcs(path: str | os.PathLike[str]) -> None:
     if bad:
         chunk = bad[0]
         spans = ", ".join(f"'{t}' messages {a}-{b}" for t, (a, b) in chunk.topics.items())
-        raise BagError(f"{path}: chunk {chunk.index} fails its CRC check (corrupt data) in bag messages "
+        raise BagError(f"{chunk.file}: chunk {chunk.index} fails its CRC check (corrupt data) in messages "
                        f"{chunk.first_message}-{chunk.last_message}: {spans}"
                        + (f"; {len(bad) - 1} more corrupt chunks" if len(bad) > 1 else ""))

@@ -230,6 +230,43 @@ def read_image(path: str | os.PathLike[str]) -> UInt8Array:
     return np.ascontiguousarray(np.asarray(img, dtype=np.uint8))
 
 
+def read_gray(path: str | os.PathLike[str]) -> UInt8Array:
+    """Read an 8-bit image file as ``(H, W)`` uint8 (a NIR or other single-band camera; colour
+    images are converted to luminance).
+
+    Raises:
+        DataFormatError: missing, corrupt or truncated file, or a 16-bit / float image.
+    """
+    source = Path(path)
+    img = _open_image(source)
+    if img.mode not in _IMAGE_MODES:
+        raise DataFormatError(f"{source}: expected an 8-bit single-band image, got mode {img.mode}")
+    return np.ascontiguousarray(np.asarray(img.convert("L"), dtype=np.uint8))
+
+
+#: Depth PNGs in the ROS / RealSense / TUM convention: uint16 millimetres, 0 = no return.
+DEPTH_PNG_SCALE_M = 1e-3
+
+
+def read_depth_png(path: str | os.PathLike[str], scale_m: float = DEPTH_PNG_SCALE_M) -> NDArray[np.float32]:
+    """Read a 16-bit depth image (``scale_m`` metres per count, default millimetres) as ``(H, W)``
+    float32 metres with NaN where there is no return (0).
+
+    Raises:
+        DataFormatError: missing, corrupt or truncated file, or not a 16-bit single-band image.
+    """
+    source = Path(path)
+    img = _open_image(source)
+    arr = np.asarray(img)
+    if arr.ndim != 2 or arr.dtype not in (np.uint16, np.int32, np.uint8):
+        raise DataFormatError(f"{source}: expected a 16-bit single-band depth image (mm), got mode "
+                              f"{img.mode} {arr.shape}")
+    if arr.dtype == np.uint8:
+        raise DataFormatError(f"{source}: expected a 16-bit depth image (mm), got an 8-bit image")
+    depth = arr.astype(np.float32) * np.float32(scale_m)
+    return np.where(arr > 0, depth, np.float32(np.nan)).astype(np.float32)
+
+
 def write_image(path: str | os.PathLike[str], rgb: ArrayLike) -> None:
     """Write an ``(H, W, 3)`` uint8 RGB image (format from the suffix; atomic).
 

@@ -15,12 +15,15 @@ records (u64 length + bytes)``. Strings are ``u32 length + UTF-8``.
 
 from __future__ import annotations
 
+import mmap
 import os
 import struct
 import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+
+from agrivision.errors import BagError
 
 MAGIC = b"\x89MCAP0\r\n"
 CHANNEL, MESSAGE, CHUNK = 0x04, 0x05, 0x06
@@ -33,19 +36,20 @@ class BadChunk:
     """A chunk whose data do not match its CRC.
 
     Attributes:
+        file: the ``.mcap`` file.
         index: chunk number in the file (0-based).
         first_message, last_message: bag-wide indices (file order, 0-based) of its messages.
         topics: the topics of its messages, each with its per-topic message indices.
     """
 
+    file: Path
     index: int
     first_message: int
     last_message: int
     topics: dict[str, tuple[int, int]]
 
 
-def _records(data: bytes | bytearray | memoryview, start: int,
-             end: int) -> Iterator[tuple[int, int, int]]:
+def _records(data: Buffer, start: int, end: int) -> Iterator[tuple[int, int, int]]:
     """``(opcode, body_offset, body_length)`` of the records in ``data[start:end]``."""
     pos = start
     while pos + _HEADER.size <= end:
@@ -57,7 +61,10 @@ def _records(data: bytes | bytearray | memoryview, start: int,
         pos = body + length
 
 
-def _chunk_records(data: bytes | bytearray | memoryview, body: int) -> tuple[int, int, int, int, str]:
+Buffer = bytes | bytearray | memoryview | mmap.mmap
+
+
+def _chunk_records(data: Buffer, body: int) -> tuple[int, int, int, int, str]:
     """``(crc_offset, stored_crc, records_offset, records_length, compression)`` of a chunk."""
     _, _, _, crc = _CHUNK_FIXED.unpack_from(data, body)
     pos = body + _CHUNK_FIXED.size
@@ -96,43 +103,60 @@ def fill_chunk_crcs(path: str | os.PathLike[str]) -> int:
 
 def verify_chunk_crcs(path: str | os.PathLike[str]) -> list[BadChunk]:
     """The chunks of an MCAP bag whose uncompressed data no longer match their stored CRC
-    (chunks with CRC 0, "not computed", cannot be checked and are not listed)."""
+    (chunks with CRC 0, "not computed", cannot be checked and are not listed). Message indices
+    count within each ``.mcap`` file.
+
+    Raises:
+        BagError: a file is truncated or its record structure is broken.
+    """
     bad: list[BadChunk] = []
     for file in _mcap_files(Path(path)):
-        data = memoryview(file.read_bytes())
-        if bytes(data[:len(MAGIC)]) != MAGIC:
-            continue
-        topics: dict[int, str] = {}
-        per_topic: dict[str, int] = {}
-        message = 0
-        chunk_index = 0
-        for opcode, body, _ in _records(data, len(MAGIC), len(data) - len(MAGIC)):
-            if opcode == CHANNEL:
-                cid, _ = struct.unpack_from("<HH", data, body)
-                (n,) = struct.unpack_from("<I", data, body + 4)
-                topics[cid] = bytes(data[body + 8:body + 8 + n]).decode(errors="replace")
-            if opcode != CHUNK:
-                continue
-            _, crc, records_at, records_length, compression = _chunk_records(data, body)
-            records = data[records_at:records_at + records_length]
-            first = message
-            spans: dict[str, tuple[int, int]] = {}
-            for inner, ibody, _ in _records(records, 0, len(records)):
-                if inner == CHANNEL:
-                    cid, _ = struct.unpack_from("<HH", records, ibody)
-                    (n,) = struct.unpack_from("<I", records, ibody + 4)
-                    topics[cid] = bytes(records[ibody + 8:ibody + 8 + n]).decode(errors="replace")
-                elif inner == MESSAGE:
-                    (cid,) = struct.unpack_from("<H", records, ibody)
-                    topic = topics.get(cid, f"channel {cid}")
-                    k = per_topic.get(topic, 0)
-                    lo = spans.get(topic, (k, k))[0]
-                    spans[topic] = (lo, k)
-                    per_topic[topic] = k + 1
-                    message += 1
-            if crc and not compression and zlib.crc32(records) != crc:
-                bad.append(BadChunk(chunk_index, first, message - 1, spans))
-            chunk_index += 1
+        try:
+            bad += _verify_file(file)
+        except (ValueError, struct.error, IndexError) as err:
+            raise BagError(f"{file}: truncated or corrupt MCAP record structure ({err})") from err
+    return bad
+
+
+def _verify_file(file: Path) -> list[BadChunk]:
+    bad: list[BadChunk] = []
+    with file.open("rb") as fh:
+        if os.fstat(fh.fileno()).st_size < len(MAGIC):
+            raise ValueError("shorter than the MCAP magic")
+        # mmap: a 30 GB bag is not read into memory; its slices are copies (a chunk, <= 1 MiB).
+        with mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as data:
+            if bytes(data[:len(MAGIC)]) != MAGIC:
+                return bad
+            topics: dict[int, str] = {}
+            per_topic: dict[str, int] = {}
+            message = 0
+            chunk_index = 0
+            for opcode, body, _ in _records(data, len(MAGIC), len(data) - len(MAGIC)):
+                if opcode == CHANNEL:
+                    cid, _ = struct.unpack_from("<HH", data, body)
+                    (n,) = struct.unpack_from("<I", data, body + 4)
+                    topics[cid] = bytes(data[body + 8:body + 8 + n]).decode(errors="replace")
+                if opcode != CHUNK:
+                    continue
+                _, crc, records_at, records_length, compression = _chunk_records(data, body)
+                records = data[records_at:records_at + records_length]
+                first = message
+                spans: dict[str, tuple[int, int]] = {}
+                for inner, ibody, _ in _records(records, 0, len(records)):
+                    if inner == CHANNEL:
+                        cid, _ = struct.unpack_from("<HH", records, ibody)
+                        (n,) = struct.unpack_from("<I", records, ibody + 4)
+                        topics[cid] = bytes(records[ibody + 8:ibody + 8 + n]).decode(errors="replace")
+                    elif inner == MESSAGE:
+                        (cid,) = struct.unpack_from("<H", records, ibody)
+                        topic = topics.get(cid, f"channel {cid}")
+                        k = per_topic.get(topic, 0)
+                        spans[topic] = (spans.get(topic, (k, k))[0], k)
+                        per_topic[topic] = k + 1
+                        message += 1
+                if crc and not compression and zlib.crc32(records) != crc:
+                    bad.append(BadChunk(file, chunk_index, first, message - 1, spans))
+                chunk_index += 1
     return bad
 
 

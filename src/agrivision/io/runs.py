@@ -185,13 +185,18 @@ class RunWriter:
                 if target.is_file() or target.is_symlink():
                     target.unlink()
                 for parent in target.parents:
-                    if parent == out or not parent.is_relative_to(out) or any(parent.iterdir()):
+                    if parent == out or not parent.is_relative_to(out):
+                        break
+                    if not parent.is_dir():  # removed by the user since: nothing to tidy
+                        continue
+                    if any(parent.iterdir()):
                         break
                     parent.rmdir()
             out.mkdir(parents=True, exist_ok=True)
         except OSError as err:
             raise ConfigError(f"{out}: cannot prepare the output folder: {err}") from err
         self._prepared = True
+        self.flush()  # the incomplete manifest is there before the first file is
 
     def path(self, relpath: str | os.PathLike[str]) -> Path:
         """Absolute path of ``relpath`` for a caller that writes it itself (via ``atomic_path``).
@@ -200,7 +205,12 @@ class RunWriter:
         """
         rel = self._rel(relpath)
         self._prepare()
-        return self.out_dir / rel
+        target = self.out_dir / rel
+        if rel not in self._written and (target.exists() or target.is_symlink()):
+            # Not this run's, and not the previous run's (those were deleted): a foreign file.
+            raise ConfigError(f"{target}: exists and was not written by agrivision; refusing to replace it "
+                              "(choose another output folder)")
+        return target
 
     def record(self, relpath: str | os.PathLike[str]) -> None:
         """List ``relpath`` in the manifest as written by this run."""
@@ -274,7 +284,13 @@ class RunWriter:
         writer = csv.writer(buf, lineterminator="\n")
         writer.writerow(header)
         writer.writerows(rows)
-        write_text_atomic(self.out_dir / relpath, buf.getvalue())
+        target = self.out_dir / relpath
+        if relpath not in self._written:
+            if target.exists():
+                raise ConfigError(f"{target}: exists and was not written by agrivision; refusing to replace "
+                                  "it (choose another output folder)")
+            self._written.append(relpath)
+        write_text_atomic(target, buf.getvalue())
 
     def _maybe_flush(self) -> None:
         if time.monotonic() - self._last_flush >= self.flush_interval_s:

@@ -134,6 +134,10 @@ def prepare_output(out_dir: Path, overwrite: bool) -> None:
     if out_dir.is_dir() and any(out_dir.iterdir()):
         if not overwrite:
             raise ConfigError(f"{out_dir}: output folder exists and is not empty (use --overwrite)")
+        present = [name for name in layout.EPISODE_ENTRIES if (out_dir / name).exists()]
+        if present and not (out_dir / MANIFEST_NAME).is_file():
+            raise ConfigError(f"{out_dir}: holds {', '.join(present)} but no agrivision manifest: not an "
+                              "episode agrivision wrote; refusing to replace them (choose another folder)")
         for name in (*layout.EPISODE_ENTRIES, MANIFEST_NAME):
             entry = out_dir / name
             if entry.is_dir() and not entry.is_symlink():

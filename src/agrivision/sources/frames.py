@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import os
 from collections import deque
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -53,7 +53,7 @@ from agrivision.io.bags import (
 )
 from agrivision.io.detect import BAG_SUFFIXES
 from agrivision.io.episode import BAG_DIR
-from agrivision.io.masks import read_image, read_mask_png
+from agrivision.io.masks import read_depth_png, read_gray, read_image, read_mask_png
 from agrivision.io.runs import MANIFEST_NAME, is_complete_run
 from agrivision.io.sync import DEFAULT_MAX_GAP_S, Trajectory, pose_at_ns, query_status
 from agrivision.io.trajectories import read_trajectory
@@ -72,8 +72,10 @@ DEFAULT_MAX_BUFFER = 32
 #: A numeric file stem above this many seconds is a Unix stamp, not a frame number.
 MIN_STAMPED_NAME_S = 1e6
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
-#: Roles whose folder images are class masks (read as uint8 ids, not colour images).
-MASK_ROLES = ("mask",)
+#: How a folder image of each role is read (other roles: 8-bit RGB): class masks as uint8 ids,
+#: NIR as one band, depth as 16-bit millimetres (to float32 metres, NaN = no return).
+FOLDER_READERS: dict[str, Callable[[Path], NDArray[Any]]] = {
+    "mask": read_mask_png, "nir": read_gray, "depth": read_depth_png}
 
 
 @dataclass(frozen=True, eq=False)
@@ -334,7 +336,7 @@ class FrameSource:
 
     def _folder_files(self, role: str) -> dict[str, Path]:
         folder = self.path / self.roles[role]
-        return {p.stem: p for p in sorted(folder.iterdir())
+        return {p.stem: p for p in sorted(folder.iterdir(), key=_natural_key)
                 if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES}
 
     def _stamp(self, rec: Any) -> int:
@@ -406,7 +408,7 @@ class FrameSource:
                         raise DataFormatError(f"no {role} image named {name}.* in "
                                               f"{self.path / self.roles[role]}")
                     p = files[role][name] if role != self.primary else path
-                    images[role] = read_mask_png(p) if role in MASK_ROLES else read_image(p)
+                    images[role] = FOLDER_READERS.get(role, read_image)(p)
             except AgrivisionError as err:
                 yield index, stamp, name, " ".join(str(err).split()), {}, {}
                 continue
@@ -476,8 +478,16 @@ class FrameSource:
         return index, stamp, name, images, {r: c for r, c in cameras.items() if r in self.roles}, encodings
 
 
+def _natural_key(path: Path) -> tuple[Any, ...]:
+    """``2.png`` before ``10.png``: digit runs compare as numbers."""
+    import re
+
+    return tuple(int(part) if part.isdigit() else part for part in re.split(r"(\d+)", path.name))
+
+
 def _stamp_from_name(name: str, index: int, fps: float) -> int:
-    """A stem that is a number of seconds (TUM RGB-D / slambook style) is the stamp; else
+    """A stem that is a number of seconds (TUM RGB-D / slambook style) is the stamp; a frame
+    number (``000123``) is ``number / fps`` (gaps in the numbering stay gaps); else
     ``index / fps``."""
     try:
         seconds = float(name)
@@ -485,6 +495,8 @@ def _stamp_from_name(name: str, index: int, fps: float) -> int:
         seconds = float("nan")
     if np.isfinite(seconds) and seconds > MIN_STAMPED_NAME_S:
         return int(round(seconds * 1e9))
+    if name.isdigit():
+        return int(round(int(name) / fps * 1e9))
     return int(round(index / fps * 1e9))
 
 

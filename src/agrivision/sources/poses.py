@@ -106,6 +106,10 @@ def gnss_base_track(fixes: Sequence[GnssFix], headings: Sequence[ImuSample], ori
     h_t, h_quats = h_t[order], h_quats[order]
     h_yaw = np.unwrap(_yaw_of(h_quats))
     f_t = np.array([f.timestamp_ns for f in fixes], dtype=np.int64)
+    order = np.argsort(f_t, kind="stable")
+    order = order[np.concatenate([[True], np.diff(f_t[order]) > 0])]  # one fix per stamp (the first)
+    fixes = [fixes[i] for i in order]
+    f_t = f_t[order]
     epoch = int(f_t[0])
     # The frame source's one matching rule: a heading is interpolated only between two headings
     # at most max_gap_s apart (io.sync.query_status), never extrapolated.
