@@ -11,30 +11,13 @@ import numpy as np
 import pytest
 
 from agrivision.errors import BagError, DataFormatError, SyncError, TopicNotFoundError
-from agrivision.geometry.camera import PinholeCamera
 from agrivision.io.bags import BagWriter
 from agrivision.io.masks import write_image
 from agrivision.io.sync import Trajectory
 from agrivision.io.trajectories import write_tum
 from agrivision.sources.frames import Frame, FrameSource, PoseSpec
 from agrivision.sources.poses import trajectory_from_bag
-
-T0 = 1_700_000_000_000_000_000
-MS = 1_000_000
-VELOCITY = np.array([2.0, -0.5, 0.1])  # m/s
-YAW_RATE = 0.5  # rad/s
-CAMERA = PinholeCamera(100.0, 100.0, 15.5, 11.5, 32, 24)
-
-
-def yaw_quat(yaw: np.ndarray) -> np.ndarray:
-    yaw = np.asarray(yaw, dtype=np.float64)
-    return np.stack([np.zeros_like(yaw), np.zeros_like(yaw), np.sin(yaw / 2), np.cos(yaw / 2)],
-                    axis=-1)
-
-
-def truth(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    return VELOCITY[None, :] * t[:, None], YAW_RATE * t
-
+from motion_truth import CAMERA, MS, T0, VELOCITY, YAW_RATE, truth, yaw_quat
 
 IMAGE_TIMES_MS = list(range(0, 1000, 100))  # 0.0 ... 0.9 s
 POSE_TIMES_MS = [150, 200, 250, 300, 350, 400, 650, 700, 750, 800, 850]  # gap 0.40-0.65 s

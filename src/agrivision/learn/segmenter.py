@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agrivision.config import AgrivisionConfig
-from agrivision.errors import AgrivisionError, ConfigError
+from agrivision.errors import AgrivisionError, ConfigError, DataFormatError
 from agrivision.learn.data import check_image_size
 from agrivision.sources.frames import Frame, FrameSource, SkippedFrame, frame_source
 
@@ -110,7 +110,8 @@ class SegmentRunner:
             try:
                 image = frame.image("rgb")
                 if image.ndim != 3 or image.shape[2] != 3:
-                    raise ConfigError(f"{where} ({frame.name}): expected an RGB image, got shape {image.shape}")
+                    raise DataFormatError(f"{where} ({frame.name}): expected an RGB image, got shape "
+                                          f"{image.shape}")
                 if not self.resize:
                     check_image_size(image.shape, self.segmenter.image_size,
                                      f"{where} ({frame.name}, {self.segmenter.name})")

@@ -26,6 +26,7 @@ role held while their partners arrive.
 from __future__ import annotations
 
 import os
+import re
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
@@ -65,8 +66,8 @@ from agrivision.sources.poses import (
     tf_track,
 )
 
-#: Default largest offset (s) between the primary image and an image of another role.
-DEFAULT_MAX_IMAGE_OFFSET_S = 0.02
+#: Default largest offset (s) between the primary image and an image of another role (the config's).
+DEFAULT_MAX_IMAGE_OFFSET_S: float = SyncConfig.model_fields["max_image_offset_s"].default
 #: Images held per role while waiting for their partners (bounds memory on broken topics).
 DEFAULT_MAX_BUFFER = 32
 #: A numeric file stem above this many seconds is a Unix stamp, not a frame number.
@@ -143,6 +144,18 @@ class DroppedReading:
     source: str
     stamp_ns: int | None
     reason: str
+
+
+@dataclass(frozen=True)
+class _Images:
+    """The images of one moment, before the pose and motion are attached."""
+
+    index: int
+    stamp_ns: int
+    name: str
+    images: dict[str, NDArray[Any]]
+    cameras: dict[str, PinholeCamera]
+    encodings: dict[str, str]
 
 
 @dataclass(frozen=True)
@@ -349,22 +362,23 @@ class FrameSource:
         self.yielded = 0
         self._previous_odometry: SE3 | None = None
         parts = self._folder_parts() if self.kind == "folder" else self._bag_parts()
-        for index, stamp, name, images, cameras, encodings in parts:
-            if isinstance(images, str):  # an incomplete frame: the reason
-                self.skipped.append(SkippedFrame(index, stamp, name, images))
+        for part in parts:
+            if isinstance(part, SkippedFrame):  # an image whose partners could not be read
+                self.skipped.append(part)
                 continue
-            assert stamp is not None
             try:
-                frame = self._complete(index, stamp, name, images, cameras, encodings)
+                frame = self._complete(part)
             except SyncError as err:
-                self.skipped.append(SkippedFrame(index, stamp, name, " ".join(str(err).split())))
+                self.skipped.append(SkippedFrame(part.index, part.stamp_ns, part.name,
+                                                 " ".join(str(err).split())))
                 continue
             self.yielded += 1
             yield frame
 
-    def _complete(self, index: int, stamp: int, name: str, images: dict[str, NDArray[Any]],
-                  cameras: dict[str, PinholeCamera], encodings: dict[str, str]) -> Frame:
+    def _complete(self, part: _Images) -> Frame:
         """Attach pose, odometry, motion and attitude by the one matching rule."""
+        index, stamp, name, images, cameras, encodings = (part.index, part.stamp_ns, part.name, part.images,
+                                                          part.cameras, part.encodings)
         for role, image in images.items():
             camera = cameras.get(role)
             if camera is not None and image.shape[:2] != (camera.height, camera.width):
@@ -396,8 +410,7 @@ class FrameSource:
         return SE3.from_quat(pos[0], quat[0])
 
     # ------------------------------------------------------------------ folders
-    def _folder_parts(self) -> Iterator[tuple[int, int | None, str, Any, dict[str, PinholeCamera],
-                                              dict[str, str]]]:
+    def _folder_parts(self) -> Iterator[_Images | SkippedFrame]:
         files = {role: self._folder_files(role) for role in self.roles}
         for index, (name, path) in enumerate(files[self.primary].items()):
             stamp = _stamp_from_name(name, index, self.fps)
@@ -410,13 +423,12 @@ class FrameSource:
                     p = files[role][name] if role != self.primary else path
                     images[role] = FOLDER_READERS.get(role, read_image)(p)
             except AgrivisionError as err:
-                yield index, stamp, name, " ".join(str(err).split()), {}, {}
+                yield SkippedFrame(index, stamp, name, " ".join(str(err).split()))
                 continue
-            yield index, stamp, name, images, dict(self.cameras), {}
+            yield _Images(index, stamp, name, images, dict(self.cameras), {})
 
     # ------------------------------------------------------------------ bags
-    def _bag_parts(self) -> Iterator[tuple[int, int | None, str, Any, dict[str, PinholeCamera],
-                                           dict[str, str]]]:
+    def _bag_parts(self) -> Iterator[_Images | SkippedFrame]:
         role_of = {topic: role for role, topic in self.roles.items()}
         info_role = {topic: role for role, topic in self.camera_info.items() if role not in self.cameras}
         cameras: dict[str, PinholeCamera] = dict(self.cameras)
@@ -457,8 +469,7 @@ class FrameSource:
                    for buf in partners.values())
 
     def _assemble(self, index: int, primary: ImageMsg, partners: dict[str, deque[ImageMsg]],
-                  cameras: dict[str, PinholeCamera]) -> tuple[int, int, str, Any, dict[str, PinholeCamera],
-                                                              dict[str, str]]:
+                  cameras: dict[str, PinholeCamera]) -> _Images | SkippedFrame:
         stamp = self._stamp(primary)
         name = f"{index:06d}"
         images: dict[str, NDArray[Any]] = {self.primary: primary.image}
@@ -466,22 +477,21 @@ class FrameSource:
         for role, buf in partners.items():
             best = min(buf, key=lambda m: abs(self._stamp(m) - stamp), default=None)
             if best is None or abs(self._stamp(best) - stamp) > self.max_image_offset_s * 1e9:
-                return index, stamp, name, (f"no {role} image within {self.max_image_offset_s} s of "
-                                            f"the {self.primary} image"), {}, {}
+                return SkippedFrame(index, stamp, name, f"no {role} image within {self.max_image_offset_s} "
+                                                        f"s of the {self.primary} image")
             try:
                 images[role] = best.depth_metres() if role == "depth" else best.image
             except AgrivisionError as err:
-                return index, stamp, name, " ".join(str(err).split()), {}, {}
+                return SkippedFrame(index, stamp, name, " ".join(str(err).split()))
             encodings[role] = best.encoding
             while buf and self._stamp(buf[0]) < stamp - self.max_image_offset_s * 1e9:
                 buf.popleft()
-        return index, stamp, name, images, {r: c for r, c in cameras.items() if r in self.roles}, encodings
+        return _Images(index, stamp, name, images, {r: c for r, c in cameras.items() if r in self.roles},
+                       encodings)
 
 
 def _natural_key(path: Path) -> tuple[Any, ...]:
     """``2.png`` before ``10.png``: digit runs compare as numbers."""
-    import re
-
     return tuple(int(part) if part.isdigit() else part for part in re.split(r"(\d+)", path.name))
 
 
