@@ -146,6 +146,8 @@ class TopicsConfig(StageConfig):
     right: str = Field("/camera/right/image_raw", description="right image of a stereo pair")
     mask: str = Field("/labels/mask", description="class masks (mono8)")
     camera_info: str = Field("/camera/color/camera_info", description="CameraInfo of the colour camera")
+    right_camera_info: str = Field("/camera/right/camera_info",
+                                   description="CameraInfo of the right stereo camera (baseline in P)")
     odometry: str = Field("/odom", description="wheel odometry (Odometry)")
     pose: str | None = Field(None, description="a robot pose topic (Odometry / PoseStamped), if any")
     gnss: str = Field("/gnss/fix", description="NavSatFix of the primary antenna")
@@ -516,6 +518,133 @@ class StalkWidthConfig(StageConfig):
                                               "depths under it (0.5: the median, robust to edge pixels)")
 
 
+#: Stalk detectors of :mod:`agrivision.stalks.detector` (torchvision Faster R-CNN backbones).
+STALK_DETECTORS: tuple[str, ...] = ("fasterrcnn-mobilenetv3-fpn", "fasterrcnn-resnet50-fpn")
+#: Per-snip / whole-image stalk segmenters of :mod:`agrivision.stalks.snips` (torchvision FCN).
+STALK_SEGMENTERS: tuple[str, ...] = ("fcn-resnet18", "fcn-resnet50")
+
+
+class StalkDetectorConfig(StageConfig):
+    """Faster R-CNN stalk detector (Baweja et al. 2017 Sec. 3.2: Faster R-CNN, VGG-16 backbone,
+    images rotated by 90 deg so the upright stalks lie along the anchors' long side, NMS 0.2,
+    2000 proposals). The backbones are torchvision's kept models (ResNet50-FPN nearest to VGG-16
+    in accuracy, MobileNetV3-FPN for speed); anchors, input scale and training are ours."""
+
+    model: str = Field("fasterrcnn-mobilenetv3-fpn", description=f"one of {', '.join(STALK_DETECTORS)}")
+    rotate: bool = Field(True, description="rotate images by 90 deg before detection (paper)")
+    min_size: int = Field(360, ge=32, description="shorter side of the network input (px; ours)")
+    max_size: int = Field(480, ge=32, description="longer side of the network input (px; ours)")
+    anchor_sizes: tuple[int, ...] = Field((32, 64, 128, 256, 512), description="anchor sizes per FPN level (px)")
+    aspect_ratios: tuple[float, ...] = Field(
+        (0.125, 0.25, 0.5), description="anchor height / width in the rotated image (stalks lie long)")
+    nms_iou: float = Field(0.2, gt=0.0, le=1.0, description="NMS IoU of the final boxes (paper: 0.2)")
+    proposals: int = Field(2000, ge=1, description="RPN proposals kept after NMS at test time (paper: 2000)")
+    score_threshold: float = Field(0.5, ge=0.0, le=1.0, description="detections below this score are dropped")
+    max_detections: int = Field(100, ge=1, description="detections per image at most")
+    box_rois_per_image: int = Field(
+        128, ge=1, description="proposals sampled per training image for the box head (ours: py-faster-rcnn's "
+                               "default 128; torchvision's 512 costs about 4x the box head's time on a CPU)")
+    epochs: int = Field(12, ge=1, description="training epochs (ours)")
+    batch_size: int = Field(2, ge=1, description="images per step (ours)")
+    lr: float = Field(0.01, gt=0.0, description="SGD learning rate (ours)")
+    momentum: float = Field(0.9, ge=0.0, lt=1.0, description="SGD momentum (torchvision's detection recipe)")
+    weight_decay: float = Field(1e-4, ge=0.0, description="SGD weight decay (torchvision's detection recipe)")
+    warmup_iterations: int = Field(
+        100, ge=0, description="iterations of linear learning-rate warm-up before the cosine decay (ours)")
+    flip_prob: float = Field(0.5, ge=0.0, le=1.0,
+                             description="probability of a horizontal flip of a training image (ours)")
+    colour_jitter: float = Field(
+        0.2, ge=0.0, lt=1.0, description="largest relative change of brightness, contrast and saturation "
+                                         "in training (ours; 0: none)")
+    seed: int = Field(0, description="seed for init, shuffling and augmentation")
+    pretrained: bool = Field(False, description="ImageNet backbone weights (needs a download)")
+
+    @field_validator("model")
+    @classmethod
+    def _known_detector(cls, value: str) -> str:
+        if value not in STALK_DETECTORS:
+            raise ValueError(f"unknown detector {value!r}; choose one of {', '.join(STALK_DETECTORS)}")
+        return value
+
+    @model_validator(mode="after")
+    def _sizes(self) -> StalkDetectorConfig:
+        if self.max_size < self.min_size:
+            raise ValueError(f"max_size ({self.max_size}) must be >= min_size ({self.min_size})")
+        if not self.anchor_sizes or not self.aspect_ratios or min(self.anchor_sizes) < 1 or \
+                min(self.aspect_ratios) <= 0:
+            raise ValueError("anchor_sizes and aspect_ratios: expected positive values")
+        return self
+
+
+class StalkSegmenterConfig(StageConfig):
+    """Binary stalk / background FCN on detected snips (Baweja et al. 2017 Sec. 3.3: an FCN on
+    each detected box, trained on about 100 labelled snips); or, for the paper's comparison, on
+    whole images. Backbone, snip size and training are ours."""
+
+    model: str = Field("fcn-resnet18", description=f"one of {', '.join(STALK_SEGMENTERS)}")
+    snip_size: tuple[int, int] = Field((128, 64), description="network input (H, W) of one snip (px)")
+    image_size: tuple[int, int] = Field((240, 320), description="network input (H, W) of a whole image (px)")
+    pad_px: int = Field(6, ge=0, description="margin added around a box before cutting its snip (px)")
+    min_snip_px: int = Field(4, ge=1, description="snips narrower or shorter than this are skipped (px)")
+    epochs: int = Field(20, ge=1, description="training epochs (ours)")
+    batch_size: int = Field(8, ge=1, description="snips per step (ours)")
+    lr: float = Field(1e-3, gt=0.0, description="Adam learning rate (ours)")
+    seed: int = Field(0, description="seed for init, shuffling and augmentation")
+    pretrained: bool = Field(False, description="ImageNet backbone weights (needs a download)")
+
+    @field_validator("model")
+    @classmethod
+    def _known_segmenter(cls, value: str) -> str:
+        if value not in STALK_SEGMENTERS:
+            raise ValueError(f"unknown stalk segmenter {value!r}; choose one of {', '.join(STALK_SEGMENTERS)}")
+        return value
+
+    @field_validator("snip_size", "image_size")
+    @classmethod
+    def _positive(cls, value: tuple[int, int]) -> tuple[int, int]:
+        if min(value) < 8:
+            raise ValueError(f"expected (H, W) >= 8 px, got {value}")
+        return value
+
+
+class StalkCountConfig(StageConfig):
+    """Measuring and counting stalks along a row (Baweja et al. 2017 Sec. 3.4 / 4.1; the merge
+    across views is the paper's future work, ours). Heights are above the ground plane found in
+    each stereo frame."""
+
+    measure_height_m: float = Field(0.3048, gt=0.0, description="width measured this high (m; paper: 12 in)")
+    band_half_m: float = Field(0.05, gt=0.0, description="half height of the measuring band (m; ours)")
+    merge_radius_m: float = Field(0.03, gt=0.0, description="views of one stalk lie within this along the "
+                                                             "row (odometry x, m; ours)")
+    row_half_width_m: float = Field(0.15, gt=0.0, description="views placed farther from the row's line "
+                                                               "are left out of the count (m; a leaf's depth)")
+    alley_gap_m: float = Field(0.8, gt=0.0, description="a gap this long between stalks starts a new range (m)")
+    min_depth_m: float = Field(0.55, gt=0.0, description="nearest depth searched by SGBM (m; the left "
+                                                          "image border of f B / min_depth px gets none)")
+    max_depth_m: float = Field(1.3, gt=0.0, description="farthest depth searched by SGBM (m)")
+    merge_across_m: float = Field(0.3, gt=0.0, description="views of one stalk lie within this across the "
+                                                            "row (m; depth is less precise than the column)")
+    stereo_scale: float = Field(0.5, gt=0.0, le=1.0, description="SGBM runs on images scaled by this (speed)")
+    ground_prior_m: float = Field(0.15, gt=0.0, description="ground points are sought within this of the "
+                                                             "ground the camera mount predicts (m)")
+    ground_inlier_m: float = Field(0.02, gt=0.0, description="RANSAC inlier distance of the ground plane (m)")
+    ground_iterations: int = Field(200, ge=10, description="RANSAC iterations of the ground plane")
+    max_width_mm: float = Field(60.0, gt=0.0, description="wider measurements are rejected (mm)")
+    baseline_m: float | None = Field(None, gt=0.0, description="stereo baseline (m); None: from the right "
+                                                               "CameraInfo's P (needed for image folders)")
+    mount_xyz_m: tuple[float, float, float] = Field(
+        (0.0, 0.0, 0.7), description="stereo camera position in the base frame (m; the simulator's)")
+    mount_rpy_deg: tuple[float, float, float] = Field(
+        (0.0, 33.0, 90.0), description="camera body roll, pitch (down > 0), yaw (left = 90) to the base "
+                                       "(deg; the simulator's side-looking camera)")
+
+    @model_validator(mode="after")
+    def _depths(self) -> StalkCountConfig:
+        if self.max_depth_m <= self.min_depth_m:
+            raise ValueError(f"max_depth_m ({self.max_depth_m}) must exceed min_depth_m ({self.min_depth_m})")
+        return self
+
+
 class OdometryConfig(StageConfig):
     """RGB-D feature odometry (:func:`agrivision.mapping.odometry.rgbd_odometry`; seed 2 uses
     RTAB-Map and gives no parameters: ours)."""
@@ -585,6 +714,9 @@ class AgrivisionConfig(StageConfig):
     train: TrainConfig = TrainConfig()
     stereo: StereoConfig = StereoConfig()
     stalk_width: StalkWidthConfig = StalkWidthConfig()
+    stalk_detector: StalkDetectorConfig = StalkDetectorConfig()
+    stalk_segmenter: StalkSegmenterConfig = StalkSegmenterConfig()
+    stalk_count: StalkCountConfig = StalkCountConfig()
     semantic_map: SemanticMapConfig = SemanticMapConfig()
     odometry: OdometryConfig = OdometryConfig()
 

@@ -93,3 +93,44 @@ def sim_field(
                f"{summary.triangles} triangles) to {out}")
 
 
+
+
+#: Image size at which the stalk field's default focal length (2000 px) holds; another
+#: --width scales the focal length with it, so the view stays the same.
+STALK_REFERENCE_WIDTH_PX = 1280
+
+
+@sim_app.command("stalks")
+def sim_stalks(
+    out: Annotated[Path, typer.Argument(help="Episode folder to write.")],
+    seed: Annotated[int, typer.Option(help="Random seed (>= 0): same seed, same files.")] = 0,
+    ranges: Annotated[int, typer.Option(help="7 ft ranges in the row (paper: 29).")] = 29,
+    width: Annotated[int, typer.Option(help="Image width (px); the focal length scales with it.")]
+    = STALK_REFERENCE_WIDTH_PX,
+    height: Annotated[int, typer.Option(help="Image height (px).")] = 960,
+    overwrite: Annotated[bool, typer.Option(help="Replace a non-empty output folder.")] = False,
+) -> None:
+    """Simulate a sorghum row of 7 ft ranges and 5 ft alleys (Baweja et al. 2017), driven past
+    by a flash-lit stereo camera at 0.8 m; write rosbag2 + exact stalk truth.
+
+    Examples:
+        agrivision sim stalks runs/sorghum --seed 1
+        agrivision sim stalks runs/small --ranges 2 --width 640 --height 480
+    """
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
+
+    from agrivision.sim.stalkfield import StalkFieldSpec, simulate_stalk_field
+
+    if seed < 0:
+        raise ConfigError(f"--seed: expected >= 0, got {seed}")
+    base = StalkFieldSpec()
+    spec = StalkFieldSpec(ranges=ranges, width_px=width, height_px=height,
+                          focal_px=base.focal_px * width / STALK_REFERENCE_WIDTH_PX)
+    frames = len(spec.view_x())
+    with Progress("[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
+                  TimeRemainingColumn(), transient=True) as bar:
+        task = bar.add_task(f"rendering {ranges} ranges", total=frames)
+        summary = simulate_stalk_field(spec, out, seed=seed, overwrite=overwrite,
+                                       progress=lambda done, total: bar.update(task, completed=done))
+    typer.echo(f"wrote {summary.frames} stereo pairs of {summary.ranges} ranges ({summary.stalks} stalks, "
+               f"{summary.tillers} tillers, {summary.render_s_per_pair:.2f} s per pair) to {out}")

@@ -19,6 +19,7 @@ import os
 import time
 from datetime import UTC, datetime
 from pathlib import Path, PurePosixPath
+from collections.abc import Iterable, Mapping, Sequence
 from types import TracebackType
 from typing import Any
 
@@ -253,6 +254,15 @@ class RunWriter:
         write_mask_png(target, mask)
         self.record(relpath)
         return target
+
+    def write_csv(self, relpath: str | os.PathLike[str], columns: Sequence[str],
+                  rows: Iterable[Mapping[str, Any]]) -> Path:
+        """Write a table with the header ``columns`` (each row a mapping of those keys; atomic)."""
+        buffer = io.StringIO()
+        table = csv.DictWriter(buffer, list(columns), lineterminator="\n")
+        table.writeheader()
+        table.writerows(rows)
+        return self.write_text(relpath, buffer.getvalue())
 
     def write_metrics(self, metrics: dict[str, Any]) -> Path:
         """Write ``metrics.json``."""

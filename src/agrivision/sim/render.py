@@ -7,8 +7,11 @@ metric depth (z in the optical frame), class, instance, strip and material; a se
 towards the sun decides shadows. A stereo pair is the same renderer with two cameras.
 
 Shading is Lambertian with a sky / ambient term: ``L = albedo * (ambient + sun * max(0, n.s)
-* lit)``, then exposure, sensor noise, optional blur and a display gamma. Ground truth (depth,
-classes, instances) never sees the sensor effects.
+* lit + flash * |n.d| / r^2)``, then exposure, sensor noise, optional blur and a display gamma.
+The flash term is a point light at the camera's optical centre (``d`` the unit view ray, ``r``
+the distance in m; Baweja et al. 2017 imaged stalks under high-power flashes); it is 0 unless
+:attr:`Lighting.flash` is set. Ground truth (depth, classes, instances) never sees the sensor
+effects.
 """
 
 from __future__ import annotations
@@ -97,7 +100,7 @@ class Scene:
 
 @dataclass(frozen=True)
 class Lighting:
-    """Sun and sky.
+    """Sun, sky and an optional camera flash.
 
     Attributes:
         sun_azimuth_deg: sun direction, degrees CCW from the field x axis.
@@ -109,6 +112,12 @@ class Lighting:
         shadow_range_m: occluders farther than this along the sun ray are ignored. Field
             objects are under 1 m tall, so 3 m covers shadows down to ~20 deg sun elevation
             and lets Embree stop traversal early (about halves the shadow cost).
+        flash: irradiance (relative units, like ``sun``) of a point light at the rendering
+            camera's optical centre on a surface facing it 1 m away; a surface at ``r`` metres
+            whose normal makes angle ``i`` with the view ray receives ``flash * cos(i) / r^2``.
+            It casts no shadow rays: a light at the eye hides every shadow behind the object
+            that casts it. A stereo pair gets one flash per camera. 0 (the default) leaves
+            every rendering exactly as without it; ``sun = 0`` gives a flash-only scene.
     """
 
     sun_azimuth_deg: float = 135.0
@@ -119,6 +128,7 @@ class Lighting:
     sky_nir: float = 0.4
     shadows: bool = True
     shadow_range_m: float = 3.0
+    flash: float = 0.0
 
     def __post_init__(self) -> None:
         if not self.shadow_range_m > 0:
@@ -127,6 +137,8 @@ class Lighting:
             raise ConfigError(f"sun_elevation_deg: expected (0, 90], got {self.sun_elevation_deg}")
         if self.sun < 0 or self.ambient < 0:
             raise ConfigError("lighting: expected sun and ambient >= 0")
+        if not self.flash >= 0:
+            raise ConfigError(f"lighting flash: expected >= 0, got {self.flash}")
 
     @property
     def sun_direction(self) -> FloatArray:
@@ -266,6 +278,8 @@ class Renderer:
             lit[sel[occluded]] = False
             cos_sun[sel[occluded]] = 0.0
         irradiance = (lighting.ambient + lighting.sun * cos_sun).astype(np.float32)
+        if lighting.flash > 0:
+            irradiance += self._flash(lighting.flash, normals, d_world, t_hit, hit)
         rgb_lin = sc.albedo_rgb[idx] * irradiance[:, None]
         rgb_lin[~hit] = np.asarray(lighting.sky_rgb, np.float32)
         nir_lin = sc.albedo_nir[idx] * irradiance
@@ -310,6 +324,15 @@ class Renderer:
         right = world_from_left @ SE3(np.eye(3), np.array([baseline_m, 0.0, 0.0]))
         return (self.render(camera, world_from_left, lighting, sensor, rng),
                 self.render(camera, right, lighting, sensor, rng))
+
+    @staticmethod
+    def _flash(flash: float, normals: NDArray[np.float32], d_world: NDArray[np.float32],
+               t_hit: NDArray[np.float32], hit: NDArray[np.bool_]) -> NDArray[np.float32]:
+        """``(N,)`` irradiance of a point light at the ray origin: ``flash * |n.d| / r^2``
+        (two-sided surfaces; ``d`` unit rays, so ``r`` is the hit distance in m; 0 on a miss)."""
+        r = np.where(hit, t_hit, np.float32(1.0))
+        cos_in = np.abs(np.einsum("ij,ij->i", normals, d_world))
+        return np.where(hit, np.float32(flash) * cos_in / (r * r), np.float32(0.0)).astype(np.float32)
 
     @staticmethod
     def _expose(linear: NDArray[np.float32], sensor: SensorModel | None,

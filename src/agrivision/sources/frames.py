@@ -518,7 +518,8 @@ def frame_source(path: str | os.PathLike[str], roles: Iterable[str], topics: Top
 
     For a bag or an episode each role reads ``topics.<role>``; for a folder the first role is the
     folder itself and the others sub-folders named like the role. ``camera_info_roles`` read the
-    configured CameraInfo topic (unless ``cameras`` gives that role's model).
+    configured CameraInfo topic (``topics.right_camera_info`` for the ``right`` role; unless
+    ``cameras`` gives that role's model).
     """
     roles = list(roles)
     cameras = dict(cameras or {})
@@ -527,7 +528,8 @@ def frame_source(path: str | os.PathLike[str], roles: Iterable[str], topics: Top
         return FrameSource(path, mapping, cameras=cameras, pose=pose, max_gap_s=sync.max_gap_s,
                            max_image_offset_s=sync.max_image_offset_s, fps=fps)
     return FrameSource(path, {role: getattr(topics, role) for role in roles},
-                       camera_info={r: topics.camera_info for r in camera_info_roles if r not in cameras},
+                       camera_info={r: topics.right_camera_info if r == "right" else topics.camera_info
+                                    for r in camera_info_roles if r not in cameras},
                        cameras=cameras, pose=pose, odometry_topic=topics.odometry if odometry else None,
                        imu_topic=topics.imu if imu else None, max_gap_s=sync.max_gap_s,
                        max_image_offset_s=sync.max_image_offset_s, fps=fps)
