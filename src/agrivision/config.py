@@ -466,7 +466,7 @@ class TrainConfig(StageConfig):
 
 
 class StereoConfig(StageConfig):
-    """OpenCV semi-global block matching (:func:`agrivision.stalks.stereo.disparity_sgbm`; seed 3
+    """OpenCV semi-global block matching (:func:`agrivision.stalks.stereo.disparity_sgbm`; Baweja et al. 2017
     Sec. 3.1 uses OpenCV's SGBM and gives no parameters: these are ours / OpenCV's advice)."""
 
     min_disparity_px: int = Field(0, description="smallest disparity searched (px)")
@@ -504,7 +504,7 @@ class StereoConfig(StageConfig):
 
 class StalkWidthConfig(StageConfig):
     """Stalk width from a stalk mask and depth (:func:`agrivision.stalks.width.stalk_width`;
-    seed 3 Sec. 3.4: ellipses on the mask's blobs, minor axes trimmed to the mask, segments
+    Baweja et al. 2017 Sec. 3.4: ellipses on the mask's blobs, minor axes trimmed to the mask, segments
     steeper than 30 deg rejected, metric length from the disparity, the largest kept)."""
 
     max_slope_deg: float = Field(30.0, gt=0.0, lt=90.0,
@@ -534,7 +534,9 @@ class StalkDetectorConfig(StageConfig):
     rotate: bool = Field(True, description="rotate images by 90 deg before detection (paper)")
     min_size: int = Field(360, ge=32, description="shorter side of the network input (px; ours)")
     max_size: int = Field(480, ge=32, description="longer side of the network input (px; ours)")
-    anchor_sizes: tuple[int, ...] = Field((32, 64, 128, 256, 512), description="anchor sizes per FPN level (px)")
+    anchor_sizes: tuple[int, ...] = Field(
+        (32, 64, 128, 256, 512), description="anchor sizes (px at the network input), mapped onto the FPN "
+                                             "levels by agrivision.stalks.detector.anchor_sizes_per_level")
     aspect_ratios: tuple[float, ...] = Field(
         (0.125, 0.25, 0.5), description="anchor height / width in the rotated image (stalks lie long)")
     nms_iou: float = Field(0.2, gt=0.0, le=1.0, description="NMS IoU of the final boxes (paper: 0.2)")
@@ -544,6 +546,13 @@ class StalkDetectorConfig(StageConfig):
     box_rois_per_image: int = Field(
         128, ge=1, description="proposals sampled per training image for the box head (ours: py-faster-rcnn's "
                                "default 128; torchvision's 512 costs about 4x the box head's time on a CPU)")
+    rpn_anchors_per_image: int = Field(
+        256, ge=1, description="anchors sampled per training image for the RPN losses (Ren et al. 2015: 256; "
+                               "fewer weigh the few positive anchors of thin stalks more)")
+    rpn_positive_iou: float = Field(
+        0.7, ge=0.3, le=1.0, description="IoU with a true box from which an anchor is an RPN positive (Ren et "
+                                         "al. 2015: 0.7; the best anchor of each true box is one anyway; not "
+                                         "below torchvision's negative IoU 0.3)")
     epochs: int = Field(12, ge=1, description="training epochs (ours)")
     batch_size: int = Field(2, ge=1, description="images per step (ours)")
     lr: float = Field(0.01, gt=0.0, description="SGD learning rate (ours)")
@@ -589,6 +598,21 @@ class StalkSegmenterConfig(StageConfig):
     epochs: int = Field(20, ge=1, description="training epochs (ours)")
     batch_size: int = Field(8, ge=1, description="snips per step (ours)")
     lr: float = Field(1e-3, gt=0.0, description="Adam learning rate (ours)")
+    lr_schedule: Literal["cosine", "constant"] = Field(
+        "cosine", description="Adam learning rate over the iterations: a cosine decay to 0 (the last "
+                              "weights are settled) or constant (ours)")
+    class_balanced: bool = Field(
+        False, description="weight the cross-entropy by the inverse class frequencies of the training "
+                           "masks (thin stalks cover little of a whole image; ours)")
+    flip_prob: float = Field(0.5, ge=0.0, le=1.0,
+                             description="probability of a horizontal flip of a training snip (ours)")
+    colour_jitter: float = Field(
+        0.2, ge=0.0, lt=1.0, description="largest relative change of brightness, contrast and saturation "
+                                         "in training (ours; 0: none)")
+    scale_jitter: float = Field(
+        0.1, ge=0.0, lt=0.5, description="training snips are zoomed about their centre by a factor in "
+                                         "1 +- this (box size jitter; ours; 0: none)")
+    inference_batch: int = Field(32, ge=1, description="snips per network call at inference")
     seed: int = Field(0, description="seed for init, shuffling and augmentation")
     pretrained: bool = Field(False, description="ImageNet backbone weights (needs a download)")
 

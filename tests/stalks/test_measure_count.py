@@ -31,10 +31,11 @@ CAMERA_HEIGHT_M = 0.4
 LEVEL_GROUND = Plane(np.array([0.0, -1.0, 0.0]), -CAMERA_HEIGHT_M)
 
 
-def _frame(index: int, positions: list[tuple[float, float]], widths_mm: list[float] | None = None) -> FrameStalks:
+def _frame(index: int, positions: list[tuple[float, float]],
+           widths_mm: list[float] | None = None) -> FrameStalks:
     widths = widths_mm or [20.0] * len(positions)
-    views = tuple(StalkView(frame_index=index, box=np.array([0.0, 0.0, 10.0, 100.0]), score=0.9, status="measured",
-                            width_m=w / 1000, depth_m=0.8, position=np.array([x, y, 0.3048]))
+    views = tuple(StalkView(frame_index=index, box=np.array([0.0, 0.0, 10.0, 100.0]), score=0.9,
+                            status="measured", width_m=w / 1000, depth_m=0.8, position=np.array([x, y, 0.3048]))
                   for (x, y), w in zip(positions, widths, strict=True))
     return FrameStalks(index=index, name=f"{index:06d}", stamp_ns=index, views=views, ground=LEVEL_GROUND,
                        canopy_depth_m=0.8, field_of_view_m=1.0)
@@ -107,7 +108,8 @@ def test_measuring_band_of_a_level_camera():
     assert bottom - top == pytest.approx(2 * half_rows, abs=2.0)
     assert z == pytest.approx(0.8)
     # A box that ends above 12 in has no band.
-    assert measuring_band(np.array([150.0, 0.0, 170.0, 150.0]), depth, CAMERA, LEVEL_GROUND, 0.3048, 0.02) is None
+    assert measuring_band(np.array([150.0, 0.0, 170.0, 150.0]), depth, CAMERA, LEVEL_GROUND, 0.3048,
+                          0.02) is None
 
 
 def test_ground_plane_from_the_lower_rows_and_box_depth():

@@ -117,6 +117,19 @@ def experiment_closed_loop(
     _echo_lines(run(out, quick=quick, seed=seed, segmenter=segmenter, depth_attitude=depth_attitude))
 
 
+@experiment_app.command("stalknet")
+def experiment_stalknet(
+    out: OutOption, quick: QuickOption = False, seed: SeedOption = 0,
+    detector: Annotated[str | None, typer.Option(help="fasterrcnn-mobilenetv3-fpn (default) | "
+                                                 "fasterrcnn-resnet50-fpn")] = None,
+) -> None:
+    """Baweja et al. 2017 (StalkNet) end to end: detector and FCNs trained on one simulated sorghum
+    field, count R^2 per range and width MAE at 12 in on another of 29 ranges, with ablations."""
+    from agrivision.experiments.stalknet import run
+
+    _echo_lines(run(out, quick=quick, seed=seed, detector_model=detector))
+
+
 #: Experiments on real public data: name -> (module, dataset folder, what the folder holds, help).
 REAL_DATA_EXPERIMENTS = {
     "crbd": ("crbd", "crbd", "CRBD/Images, CRBD/GT data",

@@ -30,8 +30,8 @@ def agreement(truth: ArrayLike, measured: ArrayLike) -> dict[str, float]:
     ss_tot = float(np.sum((t - t.mean()) ** 2))
     r2 = 1.0 - float(np.sum(err ** 2)) / ss_tot if ss_tot > 0 else nan
     pearson = (float(np.corrcoef(t, m)[0, 1]) ** 2 if t.size > 1 and np.std(t) > 0 and np.std(m) > 0 else nan)
-    return {"mae": float(np.mean(np.abs(err))), "bias": float(np.mean(err)), "rmse": float(np.sqrt(np.mean(err ** 2))),
-            "r2": r2, "pearson_r2": pearson, "n": int(t.size)}
+    return {"mae": float(np.mean(np.abs(err))), "bias": float(np.mean(err)),
+            "rmse": float(np.sqrt(np.mean(err ** 2))), "r2": r2, "pearson_r2": pearson, "n": int(t.size)}
 
 
 __all__ = ["agreement"]

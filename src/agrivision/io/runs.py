@@ -17,9 +17,9 @@ import json
 import math
 import os
 import time
+from collections.abc import Iterable, Mapping, Sequence
 from datetime import UTC, datetime
 from pathlib import Path, PurePosixPath
-from collections.abc import Iterable, Mapping, Sequence
 from types import TracebackType
 from typing import Any
 

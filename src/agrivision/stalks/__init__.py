@@ -1,7 +1,10 @@
-"""Seed 3 (StalkNet, Baweja et al. 2017): stalk count and width from stereo images.
+"""StalkNet (Baweja et al. 2017): stalk count and width from stereo images of a sorghum row.
 
-Built so far: the geometric back end — SGBM disparity and depth (:mod:`.stereo`) and the
-stalk width from a per-stalk mask (:mod:`.width`: ellipses on the blobs, minor axes trimmed to
-the mask, steep segments rejected, metric length from depth, the largest kept). Detection
-(Faster R-CNN on images rotated by 90 deg) and per-snip segmentation (FCN) are not built yet.
+One module per stage: :mod:`.stereo` (SGBM depth, Sec. 3.1), :mod:`.detector` (Faster R-CNN on
+images rotated by 90 deg, Sec. 3.2), :mod:`.snips` (the per-snip FCN, Sec. 3.3, and the
+whole-image FCN of its comparison), :mod:`.width` (ellipses, Algorithm 1, Sec. 3.4),
+:mod:`.measure` (one stereo frame: ground plane, the band at 12 in, widths, positions),
+:mod:`.count` (views merged by position, ranges), :mod:`.runner` (frames in, stalks out: the
+runner of ``agrivision stalks measure``), :mod:`.training` (training sets from simulated
+episodes), :mod:`.checkpoint` (task-tagged checkpoints) and :mod:`.preview` (overlays).
 """

@@ -87,5 +87,5 @@ def checkpoint_task(path: str | os.PathLike[str]) -> str:
     return str(task)
 
 
-__all__ = ["checkpoint_task", "DETECTOR_TASK", "SNIP_SEGMENTER_TASK", "IMAGE_SEGMENTER_TASK", "TASKS", "save_checkpoint",
-           "read_checkpoint"]
+__all__ = ["checkpoint_task", "DETECTOR_TASK", "SNIP_SEGMENTER_TASK", "IMAGE_SEGMENTER_TASK", "TASKS",
+           "save_checkpoint", "read_checkpoint"]

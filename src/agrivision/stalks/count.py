@@ -6,9 +6,9 @@ inability to get accurate homography"); merging the views by position is their f
 Here each view's point at the measuring height is placed in the odometry frame, and views are
 linked frame by frame to the nearest track within ``merge_radius_m`` along the row and
 ``merge_across_m`` across it (an optimal assignment per frame: two stalks of one frame are never
-merged; two boxes of one frame placed within the ellipse are one stalk seen twice). A merged stalk's width is the median of its
-measured views. Ranges are runs of stalks along the row separated by gaps longer than
-``alley_gap_m`` (Sec. 4.1: 7 ft ranges, 5 ft alleys).
+merged; two boxes of one frame placed within the ellipse are one stalk seen twice). A merged
+stalk's width is the median of its measured views. Ranges are runs of stalks along the row
+separated by gaps longer than ``alley_gap_m`` (Sec. 4.1: 7 ft ranges, 5 ft alleys).
 """
 
 from __future__ import annotations

@@ -65,11 +65,19 @@ BLOB_CENTRE_SHARE = 0.25
 
 @dataclass(frozen=True)
 class Detections:
-    """Boxes of one image: ``boxes (K, 4)`` float ``[u0, v0, u1, v1]`` pixel edges in the
-    unrotated image, ``scores (K,)``."""
+    """Stalks found in one image (:mod:`.detector`).
+
+    Attributes:
+        boxes: ``(K, 4)`` float32 ``[u0, v0, u1, v1]`` in the unrotated image (px, pixel edges),
+            highest score first.
+        scores: ``(K,)`` float32 in [0, 1].
+    """
 
     boxes: NDArray[np.float32]
     scores: NDArray[np.float32]
+
+    def __len__(self) -> int:
+        return int(self.scores.shape[0])
 
 
 Detector = Callable[[NDArray[np.uint8]], Detections]
@@ -334,7 +342,8 @@ def measure_frame(left: NDArray[np.uint8], right: NDArray[np.uint8], camera: Pin
     canopy = float(np.nanmedian(depths)) if np.isfinite(depths).any() else float("nan")
     return FrameStalks(index=index, name=name or f"{index:06d}", stamp_ns=stamp_ns, views=tuple(views),
                        ground=ground, canopy_depth_m=canopy,
-                       field_of_view_m=camera.width * canopy / camera.fx if np.isfinite(canopy) else float("nan"))
+                       field_of_view_m=(camera.width * canopy / camera.fx if np.isfinite(canopy)
+                                        else float("nan")))
 
 
 __all__ = ["Detections", "Detector", "Masker", "StalkView", "FrameStalks", "stereo_depth", "mount_ground",

@@ -71,7 +71,7 @@ class ImageMasker:
 
     def __call__(self, image: NDArray[np.uint8], regions: Sequence[tuple[int, int, int, int]],
                  boxes: NDArray[np.float32], frame_index: int) -> list[NDArray[np.uint8] | str]:
-        stalk = self.segmenter.probabilities([image])[0] >= self.threshold
+        stalk = self.segmenter.probabilities([image])[0] > self.threshold  # a tie is background (argmax)
         return [stalk[v0:v1, u0:u1].astype(np.uint8) for u0, v0, u1, v1 in regions]
 
 
@@ -112,8 +112,9 @@ class StalkRunner:
             with BagReader(source.path) as bag:
                 info = bag.read_camera_info(self.config.topics.right_camera_info)
             if not info.stereo_baseline_m > 0:
-                raise CalibrationError(f"{source.path}: right CameraInfo '{self.config.topics.right_camera_info}'"
-                                       f" has no stereo baseline (P[0,3] = {-info.stereo_baseline_m * info.camera.fx}"
+                raise CalibrationError(f"{source.path}: right CameraInfo "
+                                       f"'{self.config.topics.right_camera_info}' has no stereo baseline "
+                                       f"(P[0,3] = {-info.stereo_baseline_m * info.camera.fx}"
                                        "; expected -fx * baseline < 0)")
             self.baseline_m = info.stereo_baseline_m
         return source
@@ -148,10 +149,10 @@ class StalkRunner:
             raise CalibrationError("no stereo baseline (call source() or set stalk_count.baseline_m)")
         odom_from_optical = frame.odometry @ base_from_optical if frame.odometry is not None else None
         c = self.config
-        result = measure_frame(frame.image("rgb"), frame.image("right"), camera, self.baseline_m, self.detect(frame),
-                               self.masker, c.stalk_count, c.stalk_width, c.stereo, c.stalk_segmenter.pad_px,
-                               odom_from_optical, mount_ground(base_from_optical), frame.index, frame.name,
-                               frame.stamp_ns)
+        result = measure_frame(frame.image("rgb"), frame.image("right"), camera, self.baseline_m,
+                               self.detect(frame), self.masker, c.stalk_count, c.stalk_width, c.stereo,
+                               c.stalk_segmenter.pad_px, odom_from_optical, mount_ground(base_from_optical),
+                               frame.index, frame.name, frame.stamp_ns)
         return result, odom_from_optical
 
     def detect(self, frame: Frame) -> Detections:
@@ -193,9 +194,27 @@ def range_rows(ranges: Sequence[RangeCount]) -> list[dict[str, Any]]:
              "mean_width_mm": fmt(1000 * r.mean_width_m, 2)} for r in ranges]
 
 
-#: Columns of stalks.csv and ranges.csv (``agrivision stalks measure``).
+def view_rows(frames: Sequence[FrameStalks]) -> list[dict[str, Any]]:
+    """Rows of the per-detection table: every box of every frame (pixels, m, mm)."""
+    rows = []
+    for f in frames:
+        for v in f.views:
+            rows.append({"frame": f.index, "stamp_ns": f.stamp_ns,
+                         "u0": f"{v.box[0]:.1f}", "v0": f"{v.box[1]:.1f}",
+                         "u1": f"{v.box[2]:.1f}", "v1": f"{v.box[3]:.1f}", "score": f"{v.score:.3f}",
+                         "status": v.status,
+                         "width_mm": f"{1000 * v.width_m:.2f}" if v.status == "measured" else "",
+                         "depth_m": f"{v.depth_m:.3f}" if np.isfinite(v.depth_m) else "",
+                         "x_m": f"{v.position[0]:.4f}" if np.isfinite(v.position[0]) else "",
+                         "y_m": f"{v.position[1]:.4f}" if np.isfinite(v.position[1]) else ""})
+    return rows
+
+
+#: Columns of views.csv, stalks.csv and ranges.csv (``agrivision stalks measure``).
+VIEW_COLUMNS = ("frame", "stamp_ns", "u0", "v0", "u1", "v1", "score", "status", "width_mm", "depth_m",
+                "x_m", "y_m")
 STALK_COLUMNS = ("range", "stalk_id", "x_m", "y_m", "width_12in_mm", "views", "views_measured", "confidence")
 RANGE_COLUMNS = ("range", "x_start_m", "x_end_m", "count", "count_per_m", "image_count_per_m", "mean_width_mm")
 
-__all__ = ["STEREO_ROLES", "SnipMasker", "ImageMasker", "StalkRunner", "stalk_rows", "range_rows",
-           "STALK_COLUMNS", "RANGE_COLUMNS", "source_is_bag"]
+__all__ = ["STEREO_ROLES", "SnipMasker", "ImageMasker", "StalkRunner", "view_rows", "stalk_rows", "range_rows",
+           "VIEW_COLUMNS", "STALK_COLUMNS", "RANGE_COLUMNS", "source_is_bag"]
