@@ -24,6 +24,38 @@ IMAGE_SEGMENTER_TASK = "stalk-image-segmenter"
 TASKS = (DETECTOR_TASK, SNIP_SEGMENTER_TASK, IMAGE_SEGMENTER_TASK)
 
 
+#: ONNX opset of the exported networks (torch's TorchScript exporter handles torchvision's Faster
+#: R-CNN and FCN at 17).
+ONNX_OPSET = 17
+#: Metadata keys of an exported ``.onnx`` file: its task and its config (JSON), so one reader
+#: tells a detector from a segmenter.
+META_TASK = "agrivision.task"
+META_CONFIG = "agrivision.config"
+
+
+def ort_session(path: str | os.PathLike[str], num_threads: int = 0) -> Any:
+    """An ONNX Runtime CPU session with every graph optimisation (``num_threads`` intra-op
+    threads, 0: the runtime's default).
+
+    Raises:
+        DataFormatError: a missing file, or one ONNX Runtime cannot load.
+    """
+    import onnxruntime as ort
+
+    source = Path(path)
+    if not source.is_file():
+        raise DataFormatError(f"{source}: ONNX model not found")
+    opts = ort.SessionOptions()
+    if num_threads:
+        opts.intra_op_num_threads = int(num_threads)
+    opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    try:
+        return ort.InferenceSession(str(source), sess_options=opts, providers=["CPUExecutionProvider"])
+    except Exception as err:  # onnxruntime raises its own exception types
+        raise DataFormatError(f"{source}: not a loadable ONNX model "
+                              f"({str(err).strip().splitlines()[0][:200]})") from err
+
+
 def save_checkpoint(path: str | os.PathLike[str], task: str, config: dict[str, Any],
                     model_state: dict[str, Any], history: list[dict[str, float]] | None = None,
                     meta: dict[str, Any] | None = None) -> Path:
@@ -87,5 +119,5 @@ def checkpoint_task(path: str | os.PathLike[str]) -> str:
     return str(task)
 
 
-__all__ = ["checkpoint_task", "DETECTOR_TASK", "SNIP_SEGMENTER_TASK", "IMAGE_SEGMENTER_TASK", "TASKS",
-           "save_checkpoint", "read_checkpoint"]
+__all__ = ["ONNX_OPSET", "META_TASK", "META_CONFIG", "ort_session", "checkpoint_task", "DETECTOR_TASK",
+           "SNIP_SEGMENTER_TASK", "IMAGE_SEGMENTER_TASK", "TASKS", "save_checkpoint", "read_checkpoint"]

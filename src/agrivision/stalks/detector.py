@@ -55,7 +55,15 @@ from pydantic import ValidationError
 from agrivision.config import StalkDetectorConfig
 from agrivision.errors import ConfigError, DataFormatError
 from agrivision.io.atomic import atomic_path
-from agrivision.stalks.checkpoint import DETECTOR_TASK, read_checkpoint, save_checkpoint
+from agrivision.stalks.checkpoint import (
+    DETECTOR_TASK,
+    META_CONFIG,
+    META_TASK,
+    ONNX_OPSET,
+    ort_session,
+    read_checkpoint,
+    save_checkpoint,
+)
 from agrivision.stalks.measure import Detections
 
 #: Classes of the detector: torchvision's label 0 is the background, 1 a stalk.
@@ -82,16 +90,10 @@ GRAD_CLIP_NORM = 10.0
 BN_RECALIBRATION_IMAGES = 256
 #: IoU at which a detection counts as finding a true box in the validation scores (PASCAL VOC).
 VAL_MATCH_IOU = 0.5
-#: ONNX opset of the exported detector (the TorchScript exporter handles torchvision's Faster
-#: R-CNN at 17).
-ONNX_OPSET = 17
 #: Names of the ONNX graph's input and outputs (the outputs in the order of torchvision's
 #: detection dict, which the exporter flattens).
 ONNX_INPUT = "image"
 ONNX_OUTPUTS = ("boxes", "labels", "scores")
-#: Metadata keys of the ONNX file.
-META_TASK = "agrivision.task"
-META_CONFIG = "agrivision.config"
 #: ``(H, W)`` of the example image the ONNX graph is traced with; the graph takes any size.
 ONNX_EXAMPLE_HW = (160, 128)
 #: Image backends of :func:`load_detector`.
@@ -384,20 +386,6 @@ def _load_torch_model(path: str | os.PathLike[str]) -> tuple[Any, StalkDetectorC
     return model.eval(), config, ckpt
 
 
-def _ort_session(source: Path, num_threads: int) -> Any:
-    import onnxruntime as ort
-
-    opts = ort.SessionOptions()
-    if num_threads:
-        opts.intra_op_num_threads = int(num_threads)
-    opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-    try:
-        return ort.InferenceSession(str(source), sess_options=opts, providers=["CPUExecutionProvider"])
-    except Exception as err:  # onnxruntime raises its own exception types
-        raise DataFormatError(f"{source}: not a loadable ONNX model "
-                              f"({str(err).strip().splitlines()[0][:200]})") from err
-
-
 def load_detector(path: str | os.PathLike[str], backend: str = "torch", num_threads: int = 0,
                   score_threshold: float | None = None) -> StalkDetector:
     """Load a detector for inference.
@@ -435,9 +423,7 @@ def load_detector(path: str | os.PathLike[str], backend: str = "torch", num_thre
         model, config, _ = _load_torch_model(source)
         impl = _TorchBackend(model)
     else:
-        if not source.is_file():
-            raise DataFormatError(f"{source}: ONNX model not found")
-        session = _ort_session(source, num_threads)
+        session = ort_session(source, num_threads)
         meta = session.get_modelmeta().custom_metadata_map
         task = meta.get(META_TASK, "unknown")
         if task != DETECTOR_TASK:

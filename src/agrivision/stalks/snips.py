@@ -82,7 +82,11 @@ from agrivision.io.atomic import atomic_path
 from agrivision.learn.data import colour_jitter, normalize, resize_image, resize_mask
 from agrivision.stalks.checkpoint import (
     IMAGE_SEGMENTER_TASK,
+    META_CONFIG,
+    META_TASK,
+    ONNX_OPSET,
     SNIP_SEGMENTER_TASK,
+    ort_session,
     read_checkpoint,
     save_checkpoint,
 )
@@ -104,14 +108,9 @@ RESNET18_DILATION = 2
 #: training: from scratch the weights move fast and the running averages (momentum 0.1) lag
 #: them, so eval mode would segment with statistics of older weights.
 BN_RECALIBRATION_SNIPS = 512
-#: ONNX opset of the exported graph (torch's TorchScript exporter).
-ONNX_OPSET = 17
 #: Names of the ONNX graph's input ``(N, 3, H, W)`` and output ``(N, 2, H, W)``.
 ONNX_INPUT = "image"
 ONNX_OUTPUT = "logits"
-#: Metadata keys of the ONNX file (the detector's keys, so one reader tells them apart).
-META_TASK = "agrivision.task"
-META_CONFIG = "agrivision.config"
 #: Image backends of :func:`load_stalk_segmenter`.
 BACKENDS = ("torch", "onnx")
 #: Seeds are reduced modulo this before seeding numpy (which refuses negative seeds).
@@ -407,19 +406,6 @@ def _load_torch_model(path: str | os.PathLike[str], task: str) -> tuple[Any, Sta
     return model.eval(), config
 
 
-def _ort_session(source: Path, num_threads: int) -> Any:
-    import onnxruntime as ort
-
-    opts = ort.SessionOptions()
-    if num_threads:
-        opts.intra_op_num_threads = int(num_threads)
-    try:
-        return ort.InferenceSession(str(source), sess_options=opts, providers=["CPUExecutionProvider"])
-    except Exception as err:  # onnxruntime raises its own exception types
-        raise DataFormatError(f"{source}: not a loadable ONNX model "
-                              f"({str(err).strip().splitlines()[0][:200]})") from err
-
-
 def load_stalk_segmenter(path: str | os.PathLike[str], backend: str = "torch",
                          task: str = SNIP_SEGMENTER_TASK, num_threads: int = 0) -> StalkSegmenter:
     """Load a stalk segmenter for inference.
@@ -454,9 +440,7 @@ def load_stalk_segmenter(path: str | os.PathLike[str], backend: str = "torch",
         model, config = _load_torch_model(source, task)
         impl = _TorchBackend(model)
     else:
-        if not source.is_file():
-            raise DataFormatError(f"{source}: ONNX model not found")
-        session = _ort_session(source, num_threads)
+        session = ort_session(source, num_threads)
         meta = session.get_modelmeta().custom_metadata_map
         found = meta.get(META_TASK, "unknown")
         if found != task:
