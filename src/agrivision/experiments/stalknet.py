@@ -66,8 +66,10 @@ SNIPS, WHOLE_IMAGES = 100, 30
 #: along the row and across it (m).
 MATCH_RADIUS_M, MATCH_ACROSS_M = 0.03, 0.1
 #: Training epochs (full, quick).
-DETECTOR_EPOCHS, QUICK_DETECTOR_EPOCHS = 8, 2
+DETECTOR_EPOCHS, QUICK_DETECTOR_EPOCHS = 4, 2
 SEGMENTER_EPOCHS, QUICK_SEGMENTER_EPOCHS = 20, 2
+#: RPN proposals kept after NMS at test time (ours; the paper: 2000).
+TEST_PROPOSALS = 300
 #: Overlays written of the main run's test frames.
 OVERLAY_FRAMES = 3
 
@@ -117,7 +119,9 @@ def _config(quick: bool, rotate: bool = True) -> AgrivisionConfig:
     det = base.stalk_detector.model_copy(update={"rotate": rotate, "epochs": QUICK_DETECTOR_EPOCHS if quick
                                                  else DETECTOR_EPOCHS})
     (w, h) = QUICK_SIZE if quick else FULL_SIZE  # the network sees the images at their own size
-    det = det.model_copy(update={"min_size": min(w, h), "max_size": max(w, h)})
+    # RPN proposals kept at test time: the paper's 2000 cost ~4 s per image on this CPU (the box
+    # head runs on each; benchmarks/stalknet_s.py); we keep TEST_PROPOSALS.
+    det = det.model_copy(update={"min_size": min(w, h), "max_size": max(w, h), "proposals": TEST_PROPOSALS})
     seg = base.stalk_segmenter.model_copy(update={"epochs": QUICK_SEGMENTER_EPOCHS if quick
                                                   else SEGMENTER_EPOCHS})
     # SGBM at the images' own size: they are already at half (or a quarter of) 1280x960.
@@ -204,6 +208,23 @@ def score(frames: Sequence[FrameStalks], merged: Sequence[MergedStalk], truth: S
     }
 
 
+def _same_field(folder: Path, spec: StalkFieldSpec, seed: int) -> bool:
+    """Whether ``folder`` holds a complete episode of ``spec`` and ``seed`` (rendering the test field
+    takes minutes: a rerun keeps it)."""
+    import yaml
+
+    from agrivision.io.runs import is_complete_run
+
+    scene = folder / "scene.yaml"
+    if not (is_complete_run(folder) and scene.is_file()):
+        return False
+    try:
+        saved = yaml.safe_load(scene.read_text(encoding="utf-8"))
+        return bool(saved["seed"] == seed and StalkFieldSpec.model_validate(saved["spec"]) == spec)
+    except (yaml.YAMLError, KeyError, TypeError, ValueError):
+        return False
+
+
 def _measure(runner: StalkRunner, episode: Path, out: Path | None = None
              ) -> tuple[list[FrameStalks], list[MergedStalk], list[RangeCount], float]:
     source = runner.source(episode)
@@ -234,9 +255,13 @@ def run(out: str | Path, quick: bool = False, seed: int = 0, detector_model: str
     fields = {}
     for name, ranges, field_seed in (("train_field", QUICK_TRAIN_RANGES if quick else TRAIN_RANGES, seed),
                                      ("test_field", QUICK_TEST_RANGES if quick else TEST_RANGES, seed + 1000)):
-        t0 = time.perf_counter()
-        summary = simulate_stalk_field(_field_spec(ranges, quick), out / name, seed=field_seed, overwrite=True)
         fields[name] = out / name
+        field_spec = _field_spec(ranges, quick)
+        if _same_field(out / name, field_spec, field_seed):
+            yield f"kept {name}: the same {ranges} ranges simulated by an earlier run"
+            continue
+        t0 = time.perf_counter()
+        summary = simulate_stalk_field(field_spec, out / name, seed=field_seed, overwrite=True)
         yield f"simulated {name}: {ranges} ranges, {summary.frames} frames ({time.perf_counter() - t0:.0f} s)"
     train, test = fields["train_field"], fields["test_field"]
     spec = _field_spec(1, quick)
