@@ -56,6 +56,28 @@ def ort_session(path: str | os.PathLike[str], num_threads: int = 0) -> Any:
                               f"({str(err).strip().splitlines()[0][:200]})") from err
 
 
+def onnx_config(session: Any, path: str | os.PathLike[str], task: str) -> dict[str, Any]:
+    """The config stored in an exported model of ``task`` (its metadata, see :data:`META_TASK`).
+
+    Raises:
+        DataFormatError: a model of another task, or metadata that is not JSON.
+    """
+    import json
+
+    source = Path(path)
+    meta = session.get_modelmeta().custom_metadata_map
+    found = meta.get(META_TASK, "unknown")
+    if found != task:
+        raise DataFormatError(f"{source}: a {found} ONNX model; expected a {task} ONNX model")
+    try:
+        raw = json.loads(meta.get(META_CONFIG, ""))
+    except json.JSONDecodeError as err:
+        raise DataFormatError(f"{source}: ONNX metadata {META_CONFIG} is not JSON") from err
+    if not isinstance(raw, dict):
+        raise DataFormatError(f"{source}: ONNX metadata {META_CONFIG} is not a mapping")
+    return raw
+
+
 def save_checkpoint(path: str | os.PathLike[str], task: str, config: dict[str, Any],
                     model_state: dict[str, Any], history: list[dict[str, float]] | None = None,
                     meta: dict[str, Any] | None = None) -> Path:
@@ -119,5 +141,6 @@ def checkpoint_task(path: str | os.PathLike[str]) -> str:
     return str(task)
 
 
-__all__ = ["ONNX_OPSET", "META_TASK", "META_CONFIG", "ort_session", "checkpoint_task", "DETECTOR_TASK",
-           "SNIP_SEGMENTER_TASK", "IMAGE_SEGMENTER_TASK", "TASKS", "save_checkpoint", "read_checkpoint"]
+__all__ = ["ONNX_OPSET", "META_TASK", "META_CONFIG", "ort_session", "onnx_config", "checkpoint_task",
+           "DETECTOR_TASK", "SNIP_SEGMENTER_TASK", "IMAGE_SEGMENTER_TASK", "TASKS", "save_checkpoint",
+           "read_checkpoint"]

@@ -60,6 +60,7 @@ from agrivision.stalks.checkpoint import (
     META_CONFIG,
     META_TASK,
     ONNX_OPSET,
+    onnx_config,
     ort_session,
     read_checkpoint,
     save_checkpoint,
@@ -424,14 +425,7 @@ def load_detector(path: str | os.PathLike[str], backend: str = "torch", num_thre
         impl = _TorchBackend(model)
     else:
         session = ort_session(source, num_threads)
-        meta = session.get_modelmeta().custom_metadata_map
-        task = meta.get(META_TASK, "unknown")
-        if task != DETECTOR_TASK:
-            raise DataFormatError(f"{source}: a {task} ONNX model; expected a {DETECTOR_TASK} ONNX model")
-        try:
-            raw = json.loads(meta.get(META_CONFIG, ""))
-        except json.JSONDecodeError as err:
-            raise DataFormatError(f"{source}: ONNX metadata {META_CONFIG} is not JSON") from err
+        raw = onnx_config(session, source, DETECTOR_TASK)
         config = _config_from(source, raw)
         impl = _OnnxBackend(session)
     threshold = config.score_threshold if score_threshold is None else score_threshold

@@ -86,6 +86,7 @@ from agrivision.stalks.checkpoint import (
     META_TASK,
     ONNX_OPSET,
     SNIP_SEGMENTER_TASK,
+    onnx_config,
     ort_session,
     read_checkpoint,
     save_checkpoint,
@@ -441,14 +442,7 @@ def load_stalk_segmenter(path: str | os.PathLike[str], backend: str = "torch",
         impl = _TorchBackend(model)
     else:
         session = ort_session(source, num_threads)
-        meta = session.get_modelmeta().custom_metadata_map
-        found = meta.get(META_TASK, "unknown")
-        if found != task:
-            raise DataFormatError(f"{source}: a {found} ONNX model; expected a {task} ONNX model")
-        try:
-            raw = json.loads(meta.get(META_CONFIG, ""))
-        except json.JSONDecodeError as err:
-            raise DataFormatError(f"{source}: ONNX metadata {META_CONFIG} is not JSON") from err
+        raw = onnx_config(session, source, task)
         config = _config_from(source, raw)
         shape = session.get_inputs()[0].shape
         expected = network_input_size(config, task)
