@@ -9,7 +9,8 @@ EXTRAS := export,cluster,dev
 
 setup: system-deps $(STAMP)
 
-# Open3D's wheel links against libusb-1.0; install it when we can, else say how.
+# Open3D's wheel links against libusb-1.0; install it when we can, else say how. Debian's
+# chromium runs the report's browser test: installed when we can, else that test skips.
 system-deps:
 	@if ! ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; then \
 	  if [ "$$(id -u)" = "0" ] && command -v apt-get >/dev/null; then \
@@ -19,6 +20,16 @@ system-deps:
 	    { echo "apt-get could not install libusb-1.0-0" >&2; exit 1; }; \
 	  else \
 	    echo "Open3D needs libusb-1.0-0; run: sudo apt-get install -y libusb-1.0-0" >&2; exit 1; \
+	  fi; \
+	fi
+	@if ! command -v chromium >/dev/null; then \
+	  if [ "$$(id -u)" = "0" ] && command -v apt-get >/dev/null; then \
+	    echo "Installing chromium (the report's browser test)"; \
+	    (apt-get install -y -q chromium >/dev/null 2>&1 || \
+	     (apt-get update -q >/dev/null && apt-get install -y -q chromium >/dev/null 2>&1)) || \
+	    echo "apt-get could not install chromium: the browser test will skip" >&2; \
+	  else \
+	    echo "the browser test needs chromium (sudo apt-get install -y chromium); it will skip" >&2; \
 	  fi; \
 	fi
 

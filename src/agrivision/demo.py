@@ -13,6 +13,7 @@
    lateral offset are estimated from truth masks and from the labels (Table III rows without
    a CNN, Fig. 7 traces).
 5. Seed 4 (quick): crop lines by RANSAC and the particle filter on a short carrot drive.
+6. Seeds 2 and 3 (quick), then an HTML report of every run (``index.html``).
 
 Without ``../shared/datasets`` the demo uses a grey frame and the default camera.
 """
@@ -38,6 +39,8 @@ GRID_STEP_M = 0.5
 DEMO_SIM_FRAMES = 12
 DEMO_CROP_LINE_FRAMES = 10
 GRID_COLOUR = (255, 255, 0)
+#: The demo's HTML report (``agrivision report`` over its runs).
+REPORT_FILE = "index.html"
 STRIP_COLOUR = (255, 0, 255)
 
 
@@ -165,3 +168,9 @@ def run_demo(out: str | os.PathLike[str], datasets: str | os.PathLike[str] | Non
 
         yield "seed 3 SGBM on the real Middlebury Aloe pair:"
         yield from ("  " + line for line in middlebury.run(aloe, out_dir / "seed3_middlebury"))
+
+    from agrivision.report import build_report
+
+    runs = sorted(p for p in out_dir.glob("seed*") if (p / "metrics.json").is_file())
+    page, _ = build_report(runs, out_dir / REPORT_FILE, title="agrivision demo")
+    yield f"report of the {len(runs)} runs above: {page}"

@@ -198,3 +198,27 @@ def demo(
         typer.echo(line)
 
 
+
+
+# --------------------------------------------------------------------------- report
+@app.command()
+def report(
+    runs: Annotated[list[Path], typer.Argument(help="Run folders (experiment outputs with metrics.json).",
+                                               show_default=False)],
+    out: Annotated[Path, typer.Option("--out", "-o", help="The HTML file to write.")] = Path("report.html"),
+    title: Annotated[str, typer.Option(help="Title of the page.")] = "agrivision report",
+) -> None:
+    """Write one self-contained HTML page (figures embedded, opens offline) from run folders.
+
+    Per paper (Bakken et al. 2021, Matsuzaki et al. 2018, Baweja et al. 2017, Halmetschlager et
+    al.) a section with each run's figures beside the paper's, goals met or missed, the figures
+    the run wrote, run time, configuration and versions. A run with a missing or malformed
+    metrics.json is shown with what is missing; exit 2 only when no folder is readable.
+    """
+    from agrivision.report import build_report
+
+    target, records = build_report(runs, out, title)
+    for record in records:
+        for problem in record.problems:
+            typer.echo(f"agrivision: warning: {problem}", err=True)
+    typer.echo(f"wrote {target} ({len(records)} runs)")

@@ -235,7 +235,7 @@ def run(out: str | Path, quick: bool = False, seed: int = 0, segmenter: Segmente
         "plane_height_m": guidance_cfg.plane_height_m,
         "depth_attitude": depth_attitude,
     }
-    write_results(out, metrics, config)
+    write_results(out, metrics, config, experiment="closed_loop")
     (out / "control.yaml").write_text(
         "\n".join(f"{k}: {v}" for k, v in control.model_dump().items()) + "\n", encoding="utf-8")
     np.savetxt(out / "path.csv", log, delimiter=",", comments="",

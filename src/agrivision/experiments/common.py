@@ -111,13 +111,15 @@ def episode_truth(folder: Path, config: AgrivisionConfig, model: FieldModel) -> 
     return EpisodeTruth(poses, refs, visible)
 
 
-def write_results(out: Path, metrics: dict[str, Any], config: AgrivisionConfig) -> Path:
+def write_results(out: Path, metrics: dict[str, Any], config: AgrivisionConfig, experiment: str) -> Path:
     """Write ``metrics.json`` (flat dotted keys such as ``straight.with_gnss.miou``, sorted,
-    NaN as null) and ``config.yaml`` into ``out``."""
+    NaN as null; ``experiment``: the experiment's module name, which ``agrivision report``
+    files it under) and ``config.yaml`` into ``out``."""
     out.mkdir(parents=True, exist_ok=True)
     write_resolved_config(out, config)
     path = out / "metrics.json"
-    write_text_atomic(path, json.dumps(_jsonable(flatten(metrics)), indent=2, sort_keys=True) + "\n")
+    flat = {**flatten(metrics), "experiment": experiment}
+    write_text_atomic(path, json.dumps(_jsonable(flat), indent=2, sort_keys=True) + "\n")
     return path
 
 

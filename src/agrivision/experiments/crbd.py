@@ -91,7 +91,7 @@ def run(data_dir: str | Path, out: str | Path, limit: int | None = None) -> Iter
         write_image(out / f"worst_{stem}.png", _overlay(rgb, gt, det))
     metrics = {"crda_mean": statistics.mean(values), "crda_median": statistics.median(values),
                "n_images": len(values), "per_image": scores, "n_skipped": len(skipped), "skipped": skipped}
-    write_results(out, metrics, AgrivisionConfig())
+    write_results(out, metrics, AgrivisionConfig(), experiment="crbd")
     for name, why in skipped.items():
         yield f"skipped {name}: {why}"
     yield (f"CRDA mean {metrics['crda_mean']:.3f}, median {metrics['crda_median']:.3f} over "

@@ -202,7 +202,7 @@ def run(data_dir: str | Path, out: str | Path, limit: int | None = None) -> Iter
 
     for stem in sorted(shown, key=badness, reverse=True)[:WORST_SHOWN]:
         write_image(out / f"worst_{stem}.png", _overlay(*shown[stem]))
-    write_results(out, metrics, AgrivisionConfig())
+    write_results(out, metrics, AgrivisionConfig(), experiment="crdld")
     for name, why in skipped.items():
         yield f"skipped {name}: {why}"
     yield (f"central row found in {metrics['right_row_fraction']:.0%} of {len(per_image)} images; "

@@ -112,7 +112,7 @@ def run(out: str | Path, quick: bool = False, seed: int = 0, crops: tuple[str, .
         "tolerance": {"theta_deg": THETA_TOL_DEG, "r_m": R_TOL_M, "d_fraction": D_TOL_FRACTION},
         "frames_per_crop": frames, "image_size": f"{camera.width}x{camera.height}",
     }
-    write_results(out, metrics, config)
+    write_results(out, metrics, config, experiment="crop_lines")
     yield f"wrote {out / 'metrics.json'}"
 
 

@@ -150,6 +150,6 @@ def run(data_dir: str | Path, out: str | Path, limit: int | None = None) -> Iter
     panels = [image] + [overlay(image, error_mask(masks[m], truth), ERROR_PALETTE, OVERLAY_ALPHA)
                         for m in METHODS]
     write_image(target / f"worst_{sample}.png", np.concatenate(panels, axis=1))
-    path = write_results(target, metrics, AgrivisionConfig())
+    path = write_results(target, metrics, AgrivisionConfig(), experiment="cwfid")
     yield (f"mean IoU NDVI {metrics['ndvi']['iou_mean']:.3f}, NIR {metrics['nir']['iou_mean']:.3f} over "
            f"{len(samples)} images; wrote {path}")

@@ -111,7 +111,7 @@ def run(out: str | Path, quick: bool = False, seed: int = 0) -> Iterator[str]:
     }
     times = (truth.poses.stamp_ns - truth.poses.stamp_ns[0]) / 1e9
     plot_traces(out / "fig7_traces.png", times, (true_off, true_yaw), traces)
-    write_results(out, metrics, config)
+    write_results(out, metrics, config, experiment="guidance_labels")
     for name in ("gt_masks", "gt_masks_visible", "auto_labels"):
         m = metrics[name]
         yield f"{name}: yaw MAE {m['yaw_mae_deg']:.3f} deg, lateral MAE {100 * m['lateral_mae_m']:.2f} cm"

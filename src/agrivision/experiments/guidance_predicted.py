@@ -63,7 +63,8 @@ def run(out: str | Path, quick: bool = False, seed: int = 0, frames: tuple[int, 
     times = (truth.stamp_ns - truth.stamp_ns[0]) / 1e9
     plot_traces(out / "fig7_traces.png", times, (truth.lateral_offset_m, truth.heading_deviation_rad),
                 {"predicted masks": predicted})
-    write_results(out, metrics, prepared.config.model_copy(update={"train": train_cfg}))
+    write_results(out, metrics, prepared.config.model_copy(update={"train": train_cfg}),
+                  experiment="guidance_predicted")
     m = metrics["predicted"]
     yield (f"predicted masks: yaw MAE {m['yaw_mae_deg']:.3f} deg, lateral MAE "
            f"{100 * m['lateral_mae_m']:.2f} cm ({m['no_estimate']} frames without estimate)")

@@ -99,5 +99,5 @@ def run(out: str | Path, quick: bool = False, seed: int = 0) -> Iterator[str]:
                    f"over {len(labels)} frames")
     metrics["frames_per_drive"] = frames
     metrics["image_size"] = f"{config.camera.width_px}x{config.camera.height_px}"
-    write_results(out, metrics, config)
+    write_results(out, metrics, config, experiment="label_quality")
     yield f"wrote {out / 'metrics.json'}"

@@ -92,5 +92,5 @@ def run(data_dir: str | Path, out: str | Path) -> Iterator[str]:
         write_image(out / f"error_{name}.png", image)
         yield (f"{name} ({left.shape[1]}x{left.shape[0]}): density {scores['density']:.1%}, median |error| "
                f"{scores['median_abs_error_px']:.3f} px, bad-2 {scores['bad_2px']:.1%}")
-    write_results(out, metrics, config)
+    write_results(out, metrics, config, experiment="middlebury")
     yield f"wrote {out / 'metrics.json'}"

@@ -83,5 +83,5 @@ def run(data_dir: str | Path, out: str | Path) -> Iterator[str]:
         yield (f"{name}: {len(posed)} of {len(per_pair)} pairs posed; translation error "
                + ", ".join(f"{p} {r['translation_error_m'] * 100:.1f} cm" if r["ok"] else f"{p} lost"
                            for p, r in per_pair.items()))
-    write_results(out, metrics, config)
+    write_results(out, metrics, config, experiment="rgbd_odometry")
     yield f"wrote {out / 'metrics.json'}"

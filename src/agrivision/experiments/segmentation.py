@@ -172,6 +172,7 @@ def run(out: str | Path, quick: bool = False, seed: int = 0, frames: tuple[int, 
             metrics["auto_labels"]["fw_iou"] > metrics["training_labels"]["fw_iou"])
     metrics["model"] = train_cfg.model
     metrics["frames"] = {"train": len(labels_score), "test": len(test_images)}
-    write_results(out, metrics, config.model_copy(update={"train": train_cfg}))
+    write_results(out, metrics, config.model_copy(update={"train": train_cfg}),
+                  experiment="segmentation")
     yield (f"training labels fwIoU {metrics['training_labels']['fw_iou']:.3f}; "
            f"wrote {out / 'metrics.json'}")

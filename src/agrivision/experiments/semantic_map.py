@@ -107,7 +107,7 @@ def run(out: str | Path, quick: bool = False, seed: int = 0) -> Iterator[str]:
         variant = SemanticMapConfig(**{**cfg.model_dump(), "prior_count": prior,
                                        "floor_clearance_m": clearance})
         metrics[name] = score_refinement(noisy, true_class, poses, variant)
-    write_results(out, metrics, config)
+    write_results(out, metrics, config, experiment="semantic_map")
     paper = metrics["paper"]
     assert isinstance(paper, dict)
     yield (f"{paper['traversed_voxels']} traversed voxels; {paper['turned_to_tree']} of "

@@ -149,7 +149,7 @@ def run(out: str | Path, quick: bool = False, seed: int = 0) -> Iterator[str]:
                    min_disparity_px=stereo.min_disparity_px, num_disparities=stereo.num_disparities)
     _write_csv(out / "widths.csv", rows)
     _plot(out / "widths.png", rows)
-    write_results(out, metrics, config)
+    write_results(out, metrics, config, experiment="stalk_width")
     yield (f"{metrics['measured']} of {metrics['in_view']} stalks measured; MAE "
            f"{metrics['sgbm']['mae_mm']:.2f} mm with SGBM depth, {metrics['true_depth']['mae_mm']:.2f} mm "
            f"with true depth; wrote {out / 'metrics.json'}")

@@ -43,15 +43,16 @@ from agrivision.io.episode import INSTANCE_DIR, truth_mask_path
 from agrivision.io.masks import read_label_png16, write_image
 from agrivision.sim.stalkfield import StalkFieldSpec, StalkTruth, read_stalk_truth, simulate_stalk_field
 from agrivision.sim.stalkplot import MEASURE_HEIGHT_M
-from agrivision.stalks.checkpoint import IMAGE_SEGMENTER_TASK, SNIP_SEGMENTER_TASK
+from agrivision.stalks.checkpoint import DETECTOR_TASK, IMAGE_SEGMENTER_TASK, SNIP_SEGMENTER_TASK
 from agrivision.stalks.count import MergedStalk, RangeCount
 from agrivision.stalks.measure import Detections, FrameStalks
 from agrivision.stalks.preview import frame_overlay
 from agrivision.stalks.runner import ImageMasker, SnipMasker, StalkRunner
 from agrivision.stalks.training import MIN_BOX_PIXELS, detector_set, snip_set, whole_image_set
 
-#: Ranges of the training and test fields (the paper tests on 29 counted ranges).
-TRAIN_RANGES, TEST_RANGES = 6, 29
+#: Ranges of the training and test fields: 22 training ranges give ~390 images (the paper trained
+#: on 400), the test field has the paper's 29 counted ranges.
+TRAIN_RANGES, TEST_RANGES = 22, 29
 QUICK_TRAIN_RANGES, QUICK_TEST_RANGES = 2, 3
 #: Image size and focal length of the full run: half the simulator's default 1280x960 at 2000 px
 #: (0.8 mm per pixel at the row instead of 0.4 mm): on this 2-core CPU the renderer takes ~2.5 s
@@ -65,13 +66,17 @@ SNIPS, WHOLE_IMAGES = 100, 30
 #: A counted stalk is matched to the nearest true stalk within this distance of its 12 in point
 #: along the row and across it (m).
 MATCH_RADIUS_M, MATCH_ACROSS_M = 0.03, 0.1
-#: Training epochs (full, quick).
-DETECTOR_EPOCHS, QUICK_DETECTOR_EPOCHS = 4, 2
+#: Training epochs (full, quick): 3 epochs of ~390 images are ~590 iterations, ~22 min per
+#: detector on this 2-core CPU.
+DETECTOR_EPOCHS, QUICK_DETECTOR_EPOCHS = 3, 2
 SEGMENTER_EPOCHS, QUICK_SEGMENTER_EPOCHS = 20, 2
 #: RPN proposals kept after NMS at test time (ours; the paper: 2000).
 TEST_PROPOSALS = 300
 #: Overlays written of the main run's test frames.
 OVERLAY_FRAMES = 3
+#: Detections kept down to this score for AP50 (the precision-recall curve needs the low-scoring
+#: boxes too; counting and widths use the config's ``score_threshold``).
+AP_SCORE_FLOOR = 0.05
 
 
 @dataclass
@@ -93,6 +98,23 @@ class TruthMasker:
             ids, counts = np.unique(centre[centre > 0], return_counts=True)
             out.append((crop == ids[np.argmax(counts)]).astype(np.uint8) if ids.size else "no true stalk")
         return out
+
+
+class RecordingRunner(StalkRunner):
+    """The runner with a detector loaded down to :data:`AP_SCORE_FLOOR`: it keeps every frame's
+    detections for AP50 and measures those scoring at least ``threshold`` (what
+    ``agrivision stalks measure`` measures)."""
+
+    def __init__(self, config: AgrivisionConfig, detector: Any, masker: Any, threshold: float) -> None:
+        super().__init__(config, detector=detector, masker=masker)
+        self.threshold = threshold
+        self.all_detections: dict[int, Detections] = {}
+
+    def detect(self, frame: Any) -> Detections:
+        found = super().detect(frame)
+        self.all_detections[frame.index] = found
+        keep = found.scores >= self.threshold
+        return Detections(found.boxes[keep], found.scores[keep])
 
 
 class TruthBoxRunner(StalkRunner):
@@ -170,8 +192,10 @@ def _image_counts(frames: Sequence[FrameStalks], camera_x: Sequence[float], trut
 
 
 def score(frames: Sequence[FrameStalks], merged: Sequence[MergedStalk], truth: StalkTruth, alley_m: float,
-          camera_x: Sequence[float]) -> dict[str, Any]:
-    """Count, width and detection scores of one variant against the truth (module docstring)."""
+          camera_x: Sequence[float], all_detections: dict[int, Detections] | None = None) -> dict[str, Any]:
+    """Count, width and detection scores of one variant against the truth (module docstring).
+    AP50 is of ``all_detections`` (frame index -> detections) where given, else of the measured
+    views' boxes."""
     points, diameters = _truth_points(truth)
     true_counts = truth.ranges.stalks.astype(np.float64)
     found = _range_counts(merged, truth, alley_m)
@@ -185,8 +209,12 @@ def score(frames: Sequence[FrameStalks], merged: Sequence[MergedStalk], truth: S
     view_ok = view_match >= 0
     view_width = agreement(1000 * diameters[view_match[view_ok]],
                            1000 * np.array([v.width_m for v in views])[view_ok])
-    detections = [(np.array([v.box for v in f.views]).reshape(-1, 4), np.array([v.score for v in f.views]))
-                  for f in frames]
+    if all_detections is not None:
+        detections = [(all_detections[f.index].boxes.astype(np.float64), all_detections[f.index].scores)
+                      for f in frames]
+    else:
+        detections = [(np.array([v.box for v in f.views]).reshape(-1, 4),
+                       np.array([v.score for v in f.views])) for f in frames]
     true_boxes = []
     for f in frames:
         b = truth.frame_boxes(f.index).stalks
@@ -239,6 +267,25 @@ def _measure(runner: StalkRunner, episode: Path, out: Path | None = None
     return frames, merged, ranges, seconds
 
 
+def _kept_checkpoint(path: Path, onnx_path: Path, task: str, config: Any, kept_field: bool,
+                     meta: dict[str, Any]) -> bool:
+    """Whether an earlier run left a model of ``task`` trained with ``config`` on the same
+    (kept) training field, with ``meta`` among its metadata, and its ONNX export (training takes
+    tens of minutes: a rerun keeps it)."""
+    from agrivision.errors import DataFormatError
+    from agrivision.stalks.checkpoint import read_checkpoint
+
+    if not (kept_field and path.is_file() and onnx_path.is_file()):
+        return False
+    try:
+        ckpt = read_checkpoint(path, task)
+    except DataFormatError:
+        return False
+    saved = ckpt.get("meta") or {}
+    return bool(ckpt["config"] == config.model_dump(mode="json")
+                and all(saved.get(k) == v for k, v in meta.items()))
+
+
 def run(out: str | Path, quick: bool = False, seed: int = 0, detector_model: str | None = None
         ) -> Iterator[str]:
     """Train, test, score and write ``metrics.json`` (module docstring); yields progress lines."""
@@ -252,18 +299,20 @@ def run(out: str | Path, quick: bool = False, seed: int = 0, detector_model: str
     if detector_model is not None:
         config = config.model_copy(update={"stalk_detector": config.stalk_detector.model_copy(
             update={"model": detector_model})})
-    fields = {}
+    fields, kept = {}, set()
     for name, ranges, field_seed in (("train_field", QUICK_TRAIN_RANGES if quick else TRAIN_RANGES, seed),
                                      ("test_field", QUICK_TEST_RANGES if quick else TEST_RANGES, seed + 1000)):
         fields[name] = out / name
         field_spec = _field_spec(ranges, quick)
         if _same_field(out / name, field_spec, field_seed):
+            kept.add(name)
             yield f"kept {name}: the same {ranges} ranges simulated by an earlier run"
             continue
         t0 = time.perf_counter()
         summary = simulate_stalk_field(field_spec, out / name, seed=field_seed, overwrite=True)
         yield f"simulated {name}: {ranges} ranges, {summary.frames} frames ({time.perf_counter() - t0:.0f} s)"
     train, test = fields["train_field"], fields["test_field"]
+    kept_train = "train_field" in kept
     spec = _field_spec(1, quick)
     models = out / "models"
     models.mkdir(exist_ok=True)
@@ -273,44 +322,54 @@ def run(out: str | Path, quick: bool = False, seed: int = 0, detector_model: str
     detectors = {}
     for variant, rotate in (("rotated", True), ("unrotated", False)):
         det_cfg = config.stalk_detector.model_copy(update={"rotate": rotate})
+        ckpt, onnx_file = models / f"detector_{variant}.pt", models / f"detector_{variant}.onnx"
+        if _kept_checkpoint(ckpt, onnx_file, DETECTOR_TASK, det_cfg, kept_train, {"train_images": len(images)}):
+            detectors[variant] = onnx_file
+            yield f"kept the {variant} detector trained by an earlier run on the same field"
+            continue
         t0 = time.perf_counter()
-        result = train_detector(images, boxes, det_cfg, models / f"detector_{variant}.pt")
+        result = train_detector(images, boxes, det_cfg, ckpt)
         timings[f"train_detector_{variant}_s"] = time.perf_counter() - t0
-        detectors[variant] = export_detector_onnx(models / f"detector_{variant}.pt",
-                                                  models / f"detector_{variant}.onnx")
+        detectors[variant] = export_detector_onnx(ckpt, onnx_file)
         yield (f"trained the {variant} detector on {len(images)} images, {sum(len(b) for b in boxes)} boxes "
                f"({result['iterations']} iterations, {timings[f'train_detector_{variant}_s']:.0f} s)")
     seg = config.stalk_segmenter
     snips, snip_masks = snip_set([train], SNIPS, seg.pad_px, seg.seed, config)
-    t0 = time.perf_counter()
-    train_snip_segmenter(snips, snip_masks, seg, models / "snip_fcn.pt", task=SNIP_SEGMENTER_TASK)
-    snip_onnx = export_segmenter_onnx(models / "snip_fcn.pt", models / "snip_fcn.onnx",
-                                      task=SNIP_SEGMENTER_TASK)
-    timings["train_snip_fcn_s"] = time.perf_counter() - t0
     whole, whole_masks = whole_image_set([train], WHOLE_IMAGES, config)
-    t0 = time.perf_counter()
-    train_snip_segmenter(whole, whole_masks, seg, models / "image_fcn.pt", task=IMAGE_SEGMENTER_TASK)
-    image_onnx = export_segmenter_onnx(models / "image_fcn.pt", models / "image_fcn.onnx",
-                                       task=IMAGE_SEGMENTER_TASK)
-    timings["train_image_fcn_s"] = time.perf_counter() - t0
-    yield f"trained the snip FCN on {len(snips)} snips and the whole-image FCN on {len(whole)} images"
+    onnx_files = {}
+    for name, task, inputs, masks in (("snip_fcn", SNIP_SEGMENTER_TASK, snips, snip_masks),
+                                      ("image_fcn", IMAGE_SEGMENTER_TASK, whole, whole_masks)):
+        ckpt, onnx_file = models / f"{name}.pt", models / f"{name}.onnx"
+        onnx_files[name] = onnx_file
+        if _kept_checkpoint(ckpt, onnx_file, task, seg, kept_train, {"snips": len(inputs)}):
+            yield f"kept the {task} trained by an earlier run on the same field"
+            continue
+        t0 = time.perf_counter()
+        train_snip_segmenter(inputs, masks, seg, ckpt, task=task)
+        export_segmenter_onnx(ckpt, onnx_file, task=task)
+        timings[f"train_{name}_s"] = time.perf_counter() - t0
+        yield f"trained the {task} on {len(inputs)} {'snips' if name == 'snip_fcn' else 'images'}"
+    snip_onnx, image_onnx = onnx_files["snip_fcn"], onnx_files["image_fcn"]
 
     truth = read_stalk_truth(test)
     snip_seg = load_stalk_segmenter(snip_onnx, backend="onnx", task=SNIP_SEGMENTER_TASK)
     image_seg = load_stalk_segmenter(image_onnx, backend="onnx", task=IMAGE_SEGMENTER_TASK)
-    rotated = load_detector(detectors["rotated"], backend="onnx")
+    threshold = config.stalk_detector.score_threshold
+    rotated = load_detector(detectors["rotated"], backend="onnx", score_threshold=AP_SCORE_FLOOR)
+    unrotated = load_detector(detectors["unrotated"], backend="onnx", score_threshold=AP_SCORE_FLOOR)
     snip_masker = SnipMasker(snip_seg, seg.min_snip_px)
     runners: dict[str, StalkRunner] = {
-        "main": StalkRunner(config, rotated, snip_masker),
-        "unrotated": StalkRunner(config, load_detector(detectors["unrotated"], backend="onnx"), snip_masker),
-        "whole_image_fcn": StalkRunner(config, rotated, ImageMasker(image_seg)),
-        "exact_masks": StalkRunner(config, rotated, TruthMasker(test)),
+        "main": RecordingRunner(config, rotated, snip_masker, threshold),
+        "unrotated": RecordingRunner(config, unrotated, snip_masker, threshold),
+        "whole_image_fcn": RecordingRunner(config, rotated, ImageMasker(image_seg), threshold),
+        "exact_masks": RecordingRunner(config, rotated, TruthMasker(test), threshold),
         "exact_boxes": TruthBoxRunner(config, truth, TruthMasker(test)),
     }
     metrics: dict[str, Any] = {"ablation": {}}
     for name, runner in runners.items():
         frames, merged, ranges, seconds = _measure(runner, test, out if name == "main" else None)
-        scores = score(frames, merged, truth, spec.alley_m, runner.camera_x_m)
+        scores = score(frames, merged, truth, spec.alley_m, runner.camera_x_m,
+                       runner.all_detections if isinstance(runner, RecordingRunner) else None)
         scores["seconds_per_image"] = seconds
         scores["frames"] = {"used": len(frames), "skipped": len(runner.skipped)}
         if name == "main":
@@ -333,7 +392,7 @@ def run(out: str | Path, quick: bool = False, seed: int = 0, detector_model: str
                    test_ranges=len(truth.ranges.stalks), train_images=len(images),
                    train_boxes=int(sum(len(b) for b in boxes)), snips=len(snips),
                    whole_images=len(whole), onnx_runtime=True)
-    write_results(out, metrics, config)
+    write_results(out, metrics, config, experiment="stalknet")
     yield (f"count R^2 {metrics['count']['r2']:.3f}, width MAE {metrics['width']['mae_mm']:.2f} mm, AP50 "
            f"{metrics['detection']['ap50']:.3f}; wrote {out / 'metrics.json'}")
 
@@ -349,4 +408,4 @@ def _write_tables(out: Path, merged: Sequence[MergedStalk], ranges: Sequence[Ran
     write_text_atomic(out / "ranges.csv", table(RANGE_COLUMNS, range_rows(ranges)))
 
 
-__all__ = ["run", "score", "TruthMasker", "TruthBoxRunner"]
+__all__ = ["run", "score", "RecordingRunner", "TruthMasker", "TruthBoxRunner"]
