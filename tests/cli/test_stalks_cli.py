@@ -54,13 +54,13 @@ def trained(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     return paths
 
 
-def _measure(paths: dict[str, Path], bag: Path, out: Path, onnx: bool = False, detector: Path | None = None
-             ) -> object:
+def _measure(paths: dict[str, Path], bag: Path, out: Path, onnx: bool = False, detector: Path | None = None,
+             extra: tuple[str, ...] = ()) -> object:
     det = detector or paths["detector_onnx" if onnx else "detector"]
     seg = paths["segmenter_onnx" if onnx else "segmenter"]
     # The briefly trained detector scores low: keep its weak boxes so every stage has work.
     return runner.invoke(app, ["stalks", "measure", str(bag), "--detector", str(det), "--segmenter", str(seg),
-                               "-o", str(out), "--min-score", "0.05"])
+                               "-o", str(out), "--min-score", "0.05", *extra])
 
 
 def _rows(path: Path) -> tuple[list[str], list[dict[str, str]]]:
@@ -85,17 +85,41 @@ def test_measure_writes_the_tables_with_units(trained: dict[str, Path], tmp_path
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["frames.used"] > 10 and metrics["seconds_per_image"] > 0
     assert (out / "config.yaml").is_file() and list((out / "overlays").glob("*.png"))
-    # ONNX Runtime measures the same frames with the same detections.
-    result = _measure(trained, trained["field"], tmp_path / "onnx", onnx=True)
+    # ONNX Runtime measures the same frames with the same detections (and writes a results bag).
+    result = _measure(trained, trained["field"], tmp_path / "onnx", onnx=True,
+                      extra=("--out-bag", str(tmp_path / "results")))
     assert result.exit_code == 0, result.output
     _, onnx_views = _rows(tmp_path / "onnx" / "views.csv")
     assert len(onnx_views) == len(views) > 0
+    _check_results_bag(tmp_path / "results", tmp_path / "onnx", onnx_views, metrics["frames.used"])
 
     def boxes(rows: list[dict[str, str]]) -> np.ndarray:  # near-equal scores may swap the order
         return np.array(sorted((int(r["frame"]), *(float(r[k]) for k in ("u0", "v0", "u1", "v1")))
                                for r in rows))
 
     np.testing.assert_allclose(boxes(onnx_views), boxes(views), atol=0.5)
+
+
+def _check_results_bag(bag: Path, out: Path, views: list[dict[str, str]], frames: int) -> None:
+    """The left images and, per frame, a cylinder per measured view with its width as diameter."""
+    from agrivision.io.bags import MARKER_CYLINDER, BagReader, MarkerArrayMsg
+
+    with BagReader(bag) as reader:
+        assert set(reader.topic_names) == {TOPICS.rgb, "/agrivision/stalks/stalks"}
+        images = list(reader.messages(TOPICS.rgb))
+        markers = list(reader.messages("/agrivision/stalks/stalks"))
+    _, table = _rows(out / "frames.csv")
+    assert len(images) == len(markers) == len(table) == frames
+    assert [m.timestamp_ns for m in markers] == [m.timestamp_ns for m in images] == \
+        [int(r["stamp_ns"]) for r in table]
+    for row, msg in zip(table, markers, strict=True):
+        assert isinstance(msg, MarkerArrayMsg)
+        expected = sorted(float(v["width_mm"]) for v in views
+                          if v["frame"] == row["frame"] and v["status"] == "measured")
+        cylinders = sorted(1000 * m.scale[0] for m in msg.markers if m.type == MARKER_CYLINDER)
+        np.testing.assert_allclose(cylinders, expected, atol=0.01)  # views.csv rounds to 0.01 mm
+        if cylinders:
+            assert msg.frame_id == "odom"
 
 
 def test_wrong_task_checkpoint_is_one_line(trained: dict[str, Path], tmp_path: Path):

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import csv
 import io
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
 from itertools import chain
 from pathlib import Path
+from typing import Annotated
 
 import typer
 
@@ -15,8 +17,34 @@ from agrivision.io.runs import RunWriter
 from agrivision.sources.frames import DroppedReading, SkippedFrame
 
 DROPPED_NAME = "dropped.csv"
+QuietOption = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar and no summary line "
+                                           "(for scripts and CI; errors and warnings still go to stderr).")]
+OutBagOption = Annotated[Path | None, typer.Option(
+    "--out-bag", help="Also write the results as ROS 2 messages beside the input images, stamped like "
+                      "them, into this new MCAP rosbag2 (Foxglove, ros2 bag play; topics in docs/formats.md).")]
 #: Skipped frames listed on stderr; the rest are counted (and all are in skipped.csv).
 MAX_LISTED = 20
+
+
+@contextmanager
+def progress_bar(description: str, quiet: bool, total: int | None = None) -> Iterator[Callable[[], None]]:
+    """A rich progress bar on stderr (none with ``quiet``); yields the function that advances
+    it by one frame."""
+    if quiet:
+        yield lambda: None
+        return
+    from rich.console import Console
+    from rich.progress import Progress
+
+    with Progress(transient=True, console=Console(stderr=True)) as bar:
+        task = bar.add_task(description, total=total)
+        yield lambda: bar.update(task, advance=1)
+
+
+def say(quiet: bool, line: str) -> None:
+    """Print a summary line unless ``quiet``."""
+    if not quiet:
+        typer.echo(line)
 
 
 def record_skips(writer: RunWriter, *skipped: Iterable[SkippedFrame],

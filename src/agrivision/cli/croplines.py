@@ -7,6 +7,7 @@ from typing import Annotated
 
 import typer
 
+from agrivision.cli._runs import OutBagOption, QuietOption
 from agrivision.cli.app import rows_app
 
 
@@ -33,17 +34,18 @@ def rows_detect(
                                                 "ransac, particle_filter, mount).")] = None,
     overwrite: Annotated[bool, typer.Option(help="Replace what an earlier agrivision run wrote in the "
                                             "output folder (other files are kept).")] = False,
+    out_bag: OutBagOption = None,
+    quiet: QuietOption = False,
 ) -> None:
     """Crop lines per frame (Halmetschlager et al.): rows.csv (r, theta, d, heading deviation,
     lateral offset) and top-view overlays of the segmented ground grid with the detected rows.
 
     Example: agrivision rows detect runs/carrot/bag --method pf --input nird -o runs/lines
     """
-    from rich.progress import Progress
-
-    from agrivision.cli._runs import no_frame_error, record_skips, write_run_metrics
+    from agrivision.cli._result_bag import BASE_FRAME, ResultBag, line_markers
+    from agrivision.cli._runs import no_frame_error, progress_bar, record_skips, say, write_run_metrics
     from agrivision.config import load_config
-    from agrivision.croplines.preview import grid_overlay
+    from agrivision.croplines.preview import grid_overlay, row_segments
     from agrivision.croplines.runner import CropLineRunner
     from agrivision.io.runs import RunWriter
 
@@ -54,9 +56,9 @@ def rows_detect(
     runner = CropLineRunner(cfg, methods=(method,))
     writer = RunWriter(out, overwrite=overwrite, command="rows detect", results_name="rows.csv")
     source = runner.source(bag)
-    with writer, Progress(transient=True) as bar:
-        task = bar.add_task(f"crop lines ({method}, {input})", total=None)
-        for rows in runner.run(source):
+    results = ResultBag(out_bag, "nir", cfg.topics.nir)
+    with writer, results, progress_bar(f"crop lines ({method}, {input})", quiet) as advance:
+        for rows in runner.run(results.frames(source)):
             if not writer.results:
                 writer.write_config(cfg)
             line = rows.line
@@ -66,14 +68,19 @@ def rows_detect(
                                "lateral_offset_m": f"{line.lateral_offset_m:.5f}", "found": int(line.found)})
             writer.write_image(f"overlays/{rows.name}.png",
                                grid_overlay(rows.segmentation, line.r, line.theta, line.d))
-            bar.update(task, advance=1)
+            results.input(rows.index, rows.stamp_ns)
+            results.markers("rows", "crop_lines", rows.stamp_ns,
+                            line_markers(row_segments(rows.segmentation.grid, line.r, line.theta, line.d)),
+                            BASE_FRAME)
+            results.row_pose("rows", rows.stamp_ns, line.heading_deviation_rad, line.lateral_offset_m)
+            advance()
         skipped = record_skips(writer, source.skipped, runner.skipped, dropped=source.dropped)
         if not writer.results:
             raise no_frame_error(bag, skipped, "processed")
         without = sum(1 for r in writer.results if r["found"] == 0)
         write_run_metrics(writer, skipped, source.dropped, **{"frames.without_rows": without})
-    typer.echo(f"crop lines for {len(writer.results)} frames -> {out / 'rows.csv'}; {without} of them "
-               f"without rows, {len(skipped)} frames skipped")
+    say(quiet, f"crop lines for {len(writer.results)} frames -> {out / 'rows.csv'}; {without} of them "
+               f"without rows, {len(skipped)} frames skipped" + (f"; results bag {out_bag}" if out_bag else ""))
     if without == len(writer.results):
         typer.echo(f"warning: no rows found in any frame of {bag} (is there vegetation in the "
                    f"{input} images?)", err=True)

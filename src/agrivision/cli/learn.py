@@ -7,6 +7,7 @@ from typing import Annotated, Any
 
 import typer
 
+from agrivision.cli._runs import OutBagOption, QuietOption
 from agrivision.cli.app import app
 
 
@@ -118,6 +119,8 @@ def segment(
     config: Annotated[Path | None, typer.Option("--config", "-c", help="YAML config (topics).")] = None,
     overwrite: Annotated[bool, typer.Option(help="Replace what an earlier agrivision run wrote in the "
                                             "output folder (other files are kept).")] = False,
+    out_bag: OutBagOption = None,
+    quiet: QuietOption = False,
 ) -> None:
     """Segment images with a trained model; one PNG mask per image (model output size).
 
@@ -126,7 +129,8 @@ def segment(
     --resize: a model trained on one camera's 640x480 frames says little about another camera's
     1280x720. Unreadable images are skipped and listed too; the batch goes on.
     """
-    from agrivision.cli._runs import no_frame_error, record_skips, write_run_metrics
+    from agrivision.cli._result_bag import ResultBag
+    from agrivision.cli._runs import no_frame_error, progress_bar, record_skips, say, write_run_metrics
     from agrivision.config import load_config
     from agrivision.io.runs import RunWriter
     from agrivision.learn.segmenter import SegmentRunner, load_segmenter
@@ -136,16 +140,21 @@ def segment(
     runner = SegmentRunner(cfg, model, resize=resize)
     writer = RunWriter(out, overwrite=overwrite, command="segment", results_name="masks.csv")
     source = runner.source(images)
-    with writer:
-        for item in runner.run(source, where=str(images)):
+    results = ResultBag(out_bag, "rgb", cfg.topics.rgb)
+    with writer, results, progress_bar("segmenting", quiet) as advance:
+        for item in runner.run(results.frames(source), where=str(images)):
             writer.write_mask(f"{item.name}.png", item.mask)
             writer.add_result({"frame": item.index, "name": item.name, "stamp_ns": item.stamp_ns,
                                "mask": f"{item.name}.png"})
+            results.input(item.index, item.stamp_ns)
+            results.mask("mask", item.stamp_ns, item.mask, "segment")
+            advance()
         skipped = record_skips(writer, source.skipped, runner.skipped, dropped=source.dropped)
         if not writer.results:
             raise no_frame_error(images, skipped, "segmented")
         write_run_metrics(writer, skipped, source.dropped)
-    typer.echo(f"segmented {len(writer.results)} images ({len(skipped)} skipped) -> {out}")
+    say(quiet, f"segmented {len(writer.results)} images ({len(skipped)} skipped) -> {out}"
+        + (f"; results bag {out_bag}" if out_bag else ""))
 
 
 @app.command("export-onnx")

@@ -7,6 +7,7 @@ from typing import Annotated
 
 import typer
 
+from agrivision.cli._runs import OutBagOption, QuietOption
 from agrivision.cli.app import app
 
 ConfigOption = Annotated[Path | None, typer.Option("--config", "-c", help="YAML config (topics, mount, "
@@ -38,15 +39,16 @@ def label(
                                           "pitch relative to the surveyed ground).")] = "none",
     config: ConfigOption = None,
     overwrite: OverwriteOption = False,
+    out_bag: OutBagOption = None,
+    quiet: QuietOption = False,
 ) -> None:
     """Automatic crop-row labels (Bakken et al. 2021 Sec. III-A): one PNG mask per image, colour
     overlays and labels.csv (timestamp, lateral offset, yaw deviation, pose source).
 
     Example: agrivision label runs/slalom/bag --rowmap runs/slalom/rowmap.geojson -o runs/labels
     """
-    from rich.progress import Progress
-
-    from agrivision.cli._runs import no_frame_error, record_skips, write_run_metrics
+    from agrivision.cli._result_bag import ResultBag
+    from agrivision.cli._runs import no_frame_error, progress_bar, record_skips, say, write_run_metrics
     from agrivision.config import load_config
     from agrivision.geometry import PinholeCamera
     from agrivision.io.masks import overlay
@@ -62,9 +64,9 @@ def label(
     runner = LabelRunner(cfg, rows, use_gnss=not without_gnss, attitude=attitude)  # type: ignore[arg-type]
     writer = RunWriter(out, overwrite=overwrite, command="label", results_name="labels.csv")
     source = runner.source(bag, camera)
-    with writer, Progress(transient=True) as bar:
-        task = bar.add_task("labelling", total=None)
-        for lab in runner.run(source):
+    results = ResultBag(out_bag, "rgb", cfg.topics.rgb)
+    with writer, results, progress_bar("labelling", quiet) as advance:
+        for lab in runner.run(results.frames(source)):
             if not writer.results:
                 writer.write_config(cfg)
             writer.write_mask(f"masks/{lab.name}.png", lab.mask)
@@ -74,12 +76,16 @@ def label(
                                "yaw_deviation_rad": f"{lab.heading_deviation_rad:.8f}",
                                "roll_rad": f"{lab.roll_rad:.8f}", "pitch_rad": f"{lab.pitch_rad:.8f}",
                                "row_id": lab.row_id, "pose_source": lab.source})
-            bar.update(task, advance=1)
+            results.input(lab.index, lab.stamp_ns)
+            results.mask("mask", lab.stamp_ns, lab.mask, "label")
+            results.row_pose("label", lab.stamp_ns, lab.heading_deviation_rad, lab.lateral_offset_m)
+            advance()
         skipped = record_skips(writer, source.skipped, runner.skipped, dropped=source.dropped)
         if not writer.results:
             raise no_frame_error(bag, skipped, "labelled")
         write_run_metrics(writer, skipped, source.dropped)
-    typer.echo(f"labelled {len(writer.results)} frames ({len(skipped)} skipped) -> {out}")
+    say(quiet, f"labelled {len(writer.results)} frames ({len(skipped)} skipped) -> {out}"
+        + (f"; results bag {out_bag}" if out_bag else ""))
 
 
 # --------------------------------------------------------------------------- guide
@@ -99,13 +105,16 @@ def guide(
                                          "frames (off: the paper's per-frame estimates).")] = False,
     config: ConfigOption = None,
     overwrite: OverwriteOption = False,
+    out_bag: OutBagOption = None,
+    quiet: QuietOption = False,
 ) -> None:
     """Heading deviation and lateral offset of the robot from crop-row masks (Bakken et al. 2021
     Sec. III-C).
 
     Example: agrivision guide runs/labels/masks --camera realsense_model.xml -o runs/guidance
     """
-    from agrivision.cli._runs import no_frame_error, record_skips, write_run_metrics
+    from agrivision.cli._result_bag import ResultBag
+    from agrivision.cli._runs import no_frame_error, progress_bar, record_skips, say, write_run_metrics
     from agrivision.config import load_config
     from agrivision.errors import ConfigError
     from agrivision.geometry import PinholeCamera
@@ -127,8 +136,9 @@ def guide(
         raise ConfigError("guide: a camera is needed (--camera FILE or --camera-info-topic)")
     writer = RunWriter(out, overwrite=overwrite, command="guide", results_name="guidance.csv")
     frames = runner.source(source)
-    with writer:
-        for g in runner.run(frames):
+    results = ResultBag(out_bag, "mask", topic or cfg.topics.mask)
+    with writer, results, progress_bar("guidance", quiet) as advance:
+        for g in runner.run(results.frames(frames)):
             if not writer.results:
                 writer.write_config(cfg)
             est = g.estimate
@@ -137,8 +147,13 @@ def guide(
                                "lateral_offset_m": f"{est.lateral_offset_m:.6f}", "ok": int(est.ok),
                                "n_points": est.n_points, "inlier_ratio": f"{est.inlier_ratio:.4f}",
                                "reason": est.reason})
+            results.input(g.index, g.stamp_ns)
+            results.row_pose("guide", g.stamp_ns, est.heading_deviation_rad if est.ok else float("nan"),
+                             est.lateral_offset_m if est.ok else float("nan"))
+            advance()
         skipped = record_skips(writer, frames.skipped, runner.skipped, dropped=frames.dropped)
         if not writer.results:
             raise no_frame_error(source, skipped, "guided")
         write_run_metrics(writer, skipped, frames.dropped)
-    typer.echo(f"guidance for {len(writer.results)} masks ({len(skipped)} skipped) -> {out / 'guidance.csv'}")
+    say(quiet, f"guidance for {len(writer.results)} masks ({len(skipped)} skipped) -> {out / 'guidance.csv'}"
+        + (f"; results bag {out_bag}" if out_bag else ""))

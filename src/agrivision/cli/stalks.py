@@ -10,6 +10,7 @@ from typing import Annotated, Any
 
 import typer
 
+from agrivision.cli._runs import OutBagOption, QuietOption
 from agrivision.cli.app import app
 
 stalks_app = typer.Typer(help="Stalk count and width from stereo images (Baweja et al. 2017, StalkNet).",
@@ -55,6 +56,8 @@ def stalks_measure(
     overlays: Annotated[int, typer.Option(help="Write an overlay of every N-th frame (0: none).")] = 1,
     overwrite: Annotated[bool, typer.Option(help="Replace what an earlier agrivision run wrote in the "
                                             "output folder (other files are kept).")] = False,
+    out_bag: OutBagOption = None,
+    quiet: QuietOption = False,
 ) -> None:
     """Stalk count and width per range from a stereo drive past a sorghum row (Baweja et al. 2017):
     SGBM depth, Faster R-CNN boxes, an FCN mask per box at 12 in above the ground found in the
@@ -67,9 +70,8 @@ def stalks_measure(
 
     Example: agrivision stalks measure runs/plots --detector det.onnx --segmenter fcn.onnx -o runs/stalks
     """
-    from rich.progress import Progress
-
-    from agrivision.cli._runs import no_frame_error, record_skips, write_run_metrics
+    from agrivision.cli._result_bag import CAMERA_OPTICAL_FRAME, ResultBag, stalk_markers
+    from agrivision.cli._runs import no_frame_error, progress_bar, record_skips, say, write_run_metrics
     from agrivision.config import load_config
     from agrivision.errors import ConfigError
     from agrivision.io.runs import RunWriter
@@ -93,9 +95,9 @@ def stalks_measure(
     source = runner.source(bag)
     frames = []
     started = time.perf_counter()
-    with writer, Progress(transient=True) as bar:
-        task = bar.add_task("stalks", total=None)
-        for k, (frame, result) in enumerate(runner.run_frames(source)):
+    results = ResultBag(out_bag, "rgb", cfg.topics.rgb)
+    with writer, results, progress_bar("stalks", quiet) as advance:
+        for k, (frame, result) in enumerate(runner.run_frames(results.frames(source))):
             if not writer.results:
                 writer.write_config(cfg)
             frames.append(result)
@@ -106,7 +108,11 @@ def stalks_measure(
                                "field_of_view_m": f"{result.field_of_view_m:.3f}"})
             if overlays and k % overlays == 0:
                 writer.write_image(f"overlays/{result.name}.png", frame_overlay(frame.image("rgb"), result))
-            bar.update(task, advance=1)
+            results.input(result.index, result.stamp_ns)
+            results.markers("stalks", "stalks", result.stamp_ns,
+                            stalk_markers(v for v in result.views if v.status == "measured"),
+                            "odom" if frame.odometry is not None else CAMERA_OPTICAL_FRAME)
+            advance()
         skipped = record_skips(writer, source.skipped, runner.skipped, dropped=source.dropped)
         if not frames:
             raise no_frame_error(bag, skipped, "measured")
@@ -120,8 +126,9 @@ def stalks_measure(
             "stalks": len(merged), "ranges": len(ranges), "stalks.measured": len(widths),
             "width.mean_mm": 1000 * sum(widths) / len(widths) if widths else None,
             "seconds_per_image": seconds})
-    typer.echo(f"{len(merged)} stalks in {len(ranges)} ranges ({len(widths)} measured) from {len(frames)} "
-               f"frames -> {out / 'stalks.csv'}; {len(skipped)} frames skipped")
+    say(quiet, f"{len(merged)} stalks in {len(ranges)} ranges ({len(widths)} measured) from {len(frames)} "
+               f"frames -> {out / 'stalks.csv'}; {len(skipped)} frames skipped"
+        + (f"; results bag {out_bag}" if out_bag else ""))
 
 
 

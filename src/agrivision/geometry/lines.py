@@ -19,6 +19,7 @@ chooses, e.g. aligned with a fitted line).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -230,6 +231,34 @@ def heading_offset_from_line(r: ArrayLike, theta: ArrayLike) -> tuple[FloatArray
         ``(heading_deviation_rad, lateral_offset_m)``, each ``(...)``.
     """
     return np.pi / 2 - np.asarray(theta, dtype=np.float64), -np.asarray(r, dtype=np.float64)
+
+
+def clip_line_to_box(r: float, theta: float, x_range: tuple[float, float], y_range: tuple[float, float]
+                     ) -> FloatArray | None:
+    """The part of the line ``x cos(theta) + y sin(theta) = r`` inside an axis-aligned box.
+
+    Args:
+        r, theta: the line (m, rad).
+        x_range, y_range: ``(low, high)`` of the box.
+
+    Returns:
+        ``(2, 2)`` end points ``[[x0, y0], [x1, y1]]``, or None when the line misses the box
+        (or only touches a corner).
+    """
+    c, s = math.cos(theta), math.sin(theta)
+    foot = np.array([r * c, r * s])
+    direction = np.array([-s, c])
+    t_low, t_high = -math.inf, math.inf
+    for axis, (low, high) in enumerate((x_range, y_range)):
+        if abs(direction[axis]) < 1e-12:  # parallel to this pair of sides
+            if not low <= foot[axis] <= high:
+                return None
+            continue
+        a, b = (low - foot[axis]) / direction[axis], (high - foot[axis]) / direction[axis]
+        t_low, t_high = max(t_low, min(a, b)), min(t_high, max(a, b))
+    if not t_high > t_low:
+        return None
+    return np.stack([foot + t_low * direction, foot + t_high * direction])
 
 
 def fit_line_theil_sen(points: ArrayLike) -> Line2D:

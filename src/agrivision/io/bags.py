@@ -82,12 +82,21 @@ ODOMETRY = "nav_msgs/msg/Odometry"
 POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
 POSE_COV_STAMPED = "geometry_msgs/msg/PoseWithCovarianceStamped"
 TF_MESSAGE = "tf2_msgs/msg/TFMessage"
+MARKER_ARRAY = "visualization_msgs/msg/MarkerArray"
+POINT_CLOUD2 = "sensor_msgs/msg/PointCloud2"
 
 #: Message types this module decodes.
 SUPPORTED_MSGTYPES: tuple[str, ...] = (
     IMAGE, COMPRESSED_IMAGE, CAMERA_INFO, NAVSATFIX, IMU, ODOMETRY, POSE_STAMPED,
-    POSE_COV_STAMPED, TF_MESSAGE,
+    POSE_COV_STAMPED, TF_MESSAGE, MARKER_ARRAY, POINT_CLOUD2,
 )
+#: visualization_msgs/Marker types and actions used here.
+MARKER_CYLINDER, MARKER_LINE_STRIP, MARKER_LINE_LIST, MARKER_TEXT = 3, 4, 5, 9
+MARKER_ADD, MARKER_DELETEALL = 0, 3
+#: sensor_msgs/PointField datatypes by numpy dtype (and back).
+_POINT_FIELD_TYPES = {np.dtype(np.int8): 1, np.dtype(np.uint8): 2, np.dtype(np.int16): 3,
+                      np.dtype(np.uint16): 4, np.dtype(np.int32): 5, np.dtype(np.uint32): 6,
+                      np.dtype(np.float32): 7, np.dtype(np.float64): 8}
 #: Message types that :class:`PoseSample` is decoded from.
 POSE_MSGTYPES: tuple[str, ...] = (ODOMETRY, POSE_STAMPED, POSE_COV_STAMPED)
 
@@ -277,7 +286,48 @@ class TfMessage(MessageRecord):
     transforms: tuple[TransformSample, ...] = ()
 
 
-Record = ImageMsg | CameraInfoMsg | GnssFix | ImuSample | PoseSample | TfMessage
+@dataclass(frozen=True, eq=False)
+class Marker:
+    """One ``visualization_msgs/Marker`` (what agrivision writes of it).
+
+    Attributes:
+        ns, id: the marker's namespace and id (a viewer replaces a marker of the same pair).
+        type: :data:`MARKER_LINE_LIST`, :data:`MARKER_LINE_STRIP`, :data:`MARKER_CYLINDER`, ...
+        points: ``(N, 3)`` points (m, header frame) of a line marker; ``(0, 3)`` else.
+        position: ``(3,)`` the marker's pose position (m).
+        scale: ``(3,)`` size (m; a line marker's width is ``scale[0]``).
+        rgba: ``(4,)`` colour in [0, 1].
+        text: a text marker's text.
+    """
+
+    ns: str
+    id: int
+    type: int
+    points: FloatArray
+    position: FloatArray
+    scale: FloatArray
+    rgba: FloatArray
+    text: str = ""
+
+
+@dataclass(frozen=True, eq=False)
+class MarkerArrayMsg(MessageRecord):
+    """A decoded ``visualization_msgs/MarkerArray``; its stamp and frame are its first marker's
+    (a frame with nothing to show holds one DELETEALL marker, left out of :attr:`markers`)."""
+
+    markers: tuple[Marker, ...] = ()
+
+
+@dataclass(frozen=True, eq=False)
+class PointCloudMsg(MessageRecord):
+    """A decoded ``sensor_msgs/PointCloud2``: one structured array, a field per named channel
+    (``x``, ``y``, ``z`` and e.g. ``label``)."""
+
+    points: NDArray[Any]
+
+
+Record = (ImageMsg | CameraInfoMsg | GnssFix | ImuSample | PoseSample | TfMessage | MarkerArrayMsg
+          | PointCloudMsg)
 
 
 @dataclass(frozen=True)
@@ -732,6 +782,32 @@ def _decode_tf(msg: Any, base: dict[str, Any], source: str) -> TfMessage:
     return TfMessage(**base, transforms=tuple(transforms))
 
 
+def _decode_markers(msg: Any, base: dict[str, Any], source: str) -> MarkerArrayMsg:
+    markers = []
+    for m in msg.markers:
+        if int(m.action) == MARKER_DELETEALL:
+            continue
+        points = np.array([[p.x, p.y, p.z] for p in m.points], dtype=np.float64).reshape(-1, 3)
+        colour = m.color
+        markers.append(Marker(str(m.ns), int(m.id), int(m.type), points, _vec3(m.pose.position),
+                              _vec3(m.scale), np.array([colour.r, colour.g, colour.b, colour.a], np.float64),
+                              str(m.text)))
+    return MarkerArrayMsg(**base, markers=tuple(markers))
+
+
+def _decode_point_cloud(msg: Any, base: dict[str, Any], source: str) -> PointCloudMsg:
+    by_code = {code: dtype for dtype, code in _POINT_FIELD_TYPES.items()}
+    try:
+        dtype = np.dtype({"names": [str(f.name) for f in msg.fields],
+                          "formats": [by_code[int(f.datatype)].newbyteorder(">" if msg.is_bigendian else "<")
+                                      for f in msg.fields],
+                          "offsets": [int(f.offset) for f in msg.fields], "itemsize": int(msg.point_step)})
+        points = np.frombuffer(_bytes(msg.data).tobytes(), dtype=dtype, count=int(msg.width) * int(msg.height))
+    except (KeyError, ValueError, TypeError) as err:
+        raise DataFormatError(f"{source}: PointCloud2 fields and data do not agree ({err})") from err
+    return PointCloudMsg(**base, points=points)
+
+
 _DECODERS: dict[str, Callable[[Any, dict[str, Any], str], Any]] = {
     IMAGE: _decode_image,
     COMPRESSED_IMAGE: _decode_compressed,
@@ -742,6 +818,8 @@ _DECODERS: dict[str, Callable[[Any, dict[str, Any], str], Any]] = {
     POSE_STAMPED: _decode_pose_stamped,
     POSE_COV_STAMPED: _decode_pose_cov,
     TF_MESSAGE: _decode_tf,
+    MARKER_ARRAY: _decode_markers,
+    POINT_CLOUD2: _decode_point_cloud,
 }
 
 
@@ -1011,9 +1089,9 @@ class BagReader:
                 msg = self._r.deserialize(raw, conn.msgtype)
             except Exception as err:
                 raise BagError(f"{source}: cannot deserialize {conn.msgtype} ({err})") from err
-            # A TFMessage has no header of its own: its first transform's stamps it.
-            header = msg.header if hasattr(msg, "header") else (
-                msg.transforms[0].header if getattr(msg, "transforms", None) else None)
+            # A TFMessage or MarkerArray has no header of its own: its first element's stamps it.
+            items = getattr(msg, "transforms", None) or getattr(msg, "markers", None)
+            header = msg.header if hasattr(msg, "header") else (items[0].header if items else None)
             stamp_ns = int(receive_ns) if header is None else _stamp_to_ns(header.stamp)
             source = f"{self.path}: topic '{conn.topic}' at header stamp {stamp_ns} ns"
             base = {"topic": conn.topic, "timestamp_ns": stamp_ns, "receive_ns": int(receive_ns),
@@ -1503,11 +1581,79 @@ class BagWriter:
         )
         self._write(topic, POSE_STAMPED, msg, stamp_ns if receive_ns is None else receive_ns)
 
+    def write_markers(self, topic: str, stamp_ns: int, markers: Sequence[Marker], frame_id: str,
+                      receive_ns: int | None = None) -> None:
+        """Write a ``visualization_msgs/MarkerArray``: every marker stamped ``stamp_ns`` in
+        ``frame_id``; an empty ``markers`` writes one DELETEALL marker, so each frame has its
+        message (and a viewer clears the last frame's)."""
+        f = self._f
+        if f.ros1:
+            raise BagError(f"{self.path}: markers are written to rosbag2 only (the ROS 2 Marker definition)")
+        marker_t = f.t["visualization_msgs/msg/Marker"]
+        colour_t = f.t["std_msgs/msg/ColorRGBA"]
+        duration = f.t["builtin_interfaces/msg/Duration"](sec=0, nanosec=0)
+        out = []
+        for m in markers or [Marker("", 0, MARKER_CYLINDER, np.zeros((0, 3)), np.zeros(3), np.ones(3),
+                                    np.zeros(4))]:
+            rgba = _array("rgba", m.rgba, (4,))
+            out.append(marker_t(
+                header=self._header(topic, stamp_ns, frame_id), ns=m.ns, id=int(m.id), type=int(m.type),
+                action=MARKER_ADD if markers else MARKER_DELETEALL,
+                pose=f.pose(_array("position", m.position, (3,)), (0.0, 0.0, 0.0, 1.0)),
+                scale=f.vector3(_array("scale", m.scale, (3,))),
+                color=colour_t(r=float(rgba[0]), g=float(rgba[1]), b=float(rgba[2]), a=float(rgba[3])),
+                lifetime=duration, frame_locked=False,
+                points=[f.point(p) for p in np.asarray(m.points, np.float64).reshape(-1, 3)],
+                colors=[], texture_resource="",
+                texture=f.t["sensor_msgs/msg/CompressedImage"](header=self._header(topic, stamp_ns, frame_id),
+                                                               format="", data=np.zeros(0, np.uint8)),
+                uv_coordinates=[], text=m.text, mesh_resource="",
+                mesh_file=f.t["visualization_msgs/msg/MeshFile"](filename="", data=np.zeros(0, np.uint8)),
+                mesh_use_embedded_materials=False))
+        msg = f.t[MARKER_ARRAY](markers=out)
+        self._write(topic, MARKER_ARRAY, msg, stamp_ns if receive_ns is None else receive_ns)
+
+    def write_point_cloud(self, topic: str, stamp_ns: int, points: ArrayLike, frame_id: str,
+                          channels: dict[str, ArrayLike] | None = None, receive_ns: int | None = None) -> None:
+        """Write a ``sensor_msgs/PointCloud2`` of ``(N, 3)`` points (float32 ``x, y, z``, m) and
+        optional per-point ``channels`` (name -> ``(N,)`` array of a PointField type, e.g. a
+        uint8 ``label``), unorganised (height 1), little-endian.
+
+        Raises:
+            DataFormatError: points not ``(N, 3)``, non-finite, or a channel of another length
+                or an unsupported dtype.
+        """
+        xyz = np.asarray(points, dtype=np.float32)
+        if xyz.ndim != 2 or xyz.shape[1] != 3 or not np.all(np.isfinite(xyz)):
+            raise DataFormatError(f"point cloud on {topic}: expected finite (N, 3) points, got {xyz.shape}")
+        names, columns = ["x", "y", "z"], [xyz[:, 0], xyz[:, 1], xyz[:, 2]]
+        for name, values in (channels or {}).items():
+            column = np.asarray(values)
+            if column.shape != (len(xyz),) or column.dtype not in _POINT_FIELD_TYPES:
+                raise DataFormatError(f"point cloud channel {name!r} on {topic}: expected ({len(xyz)},) of "
+                                      f"a PointField type, got {column.shape} {column.dtype}")
+            names.append(name)
+            columns.append(column)
+        dtype = np.dtype([(n, c.dtype.newbyteorder("<")) for n, c in zip(names, columns, strict=True)])
+        table = np.empty(len(xyz), dtype=dtype)
+        for n, c in zip(names, columns, strict=True):
+            table[n] = c
+        f = self._f
+        field_t = f.t["sensor_msgs/msg/PointField"]
+        fields = [field_t(name=n, offset=int(dtype.fields[n][1]), datatype=_POINT_FIELD_TYPES[c.dtype], count=1)
+                  for n, c in zip(names, columns, strict=True)]
+        msg = f.t[POINT_CLOUD2](header=self._header(topic, stamp_ns, frame_id), height=1, width=len(xyz),
+                                fields=fields, is_bigendian=False, point_step=dtype.itemsize,
+                                row_step=dtype.itemsize * len(xyz),
+                                data=np.frombuffer(table.tobytes(), np.uint8), is_dense=True)
+        self._write(topic, POINT_CLOUD2, msg, stamp_ns if receive_ns is None else receive_ns)
+
 
 __all__ = [
     "SUPPORTED_MSGTYPES", "POSE_MSGTYPES", "BagFormat", "MessageRecord", "ImageMsg",
     "CameraInfoMsg", "GnssFix", "ImuSample", "PoseSample", "Record", "TopicInfo",
     "InvalidMessage", "BagInfo", "BagReader", "BagWriter", "bag_info", "format_bag_info",
     "decode_image", "decode_compressed_image", "encode_image", "decode_compressed_depth",
-    "encode_compressed_depth",
+    "encode_compressed_depth", "Marker", "MarkerArrayMsg", "PointCloudMsg", "MARKER_ARRAY", "POINT_CLOUD2",
+    "MARKER_CYLINDER", "MARKER_LINE_STRIP", "MARKER_LINE_LIST", "MARKER_TEXT",
 ]
