@@ -172,5 +172,5 @@ def run_demo(out: str | os.PathLike[str], datasets: str | os.PathLike[str] | Non
     from agrivision.report import build_report
 
     runs = sorted(p for p in out_dir.glob("seed*") if (p / "metrics.json").is_file())
-    page, _ = build_report(runs, out_dir / REPORT_FILE, title="agrivision demo")
+    page, _ = build_report(runs, out_dir / REPORT_FILE, title="agrivision demo", command="agrivision demo")
     yield f"report of the {len(runs)} runs above: {page}"

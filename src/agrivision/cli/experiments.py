@@ -190,7 +190,7 @@ def demo(
     crop lines (Halmetschlager et al.), traversal refinement (Matsuzaki et al.) and stalk
     widths (Baweja et al.) on short
     simulated runs (and SGBM on the real Middlebury pair when present), with figures and
-    metrics.json. About a minute.
+    metrics.json, and ends with an HTML report of those runs (OUT/index.html). About two minutes.
     """
     from agrivision.demo import run_demo
 
@@ -215,9 +215,12 @@ def report(
     the run wrote, run time, configuration and versions. A run with a missing or malformed
     metrics.json is shown with what is missing; exit 2 only when no folder is readable.
     """
+    import shlex
+
     from agrivision.report import build_report
 
-    target, records = build_report(runs, out, title)
+    command = shlex.join(["agrivision", "report", *(str(r) for r in runs), "-o", str(out)])
+    target, records = build_report(runs, out, title, command=command)
     for record in records:
         for problem in record.problems:
             typer.echo(f"agrivision: warning: {problem}", err=True)

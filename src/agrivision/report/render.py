@@ -9,7 +9,6 @@ no known experiment go to a last section with what could not be read.
 from __future__ import annotations
 
 import platform
-import sys
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
@@ -162,14 +161,15 @@ def _versions() -> list[tuple[str, str]]:
     return out
 
 
-def build_report(run_dirs: Sequence[str | Path], out_path: str | Path, title: str = "agrivision report"
-                 ) -> tuple[Path, list[RunRecord]]:
+def build_report(run_dirs: Sequence[str | Path], out_path: str | Path, title: str = "agrivision report",
+                 command: str = "") -> tuple[Path, list[RunRecord]]:
     """Render the report of ``run_dirs`` into ``out_path`` (written atomically).
 
     Args:
         run_dirs: run folders (experiment outputs with ``metrics.json``).
         out_path: the ``.html`` file.
         title: the page's title.
+        command: the command that made the page (shown under the title; "" for none).
 
     Returns:
         the file written and the runs as read (their ``problems`` say what was missing).
@@ -200,8 +200,7 @@ def build_report(run_dirs: Sequence[str | Path], out_path: str | Path, title: st
                       trim_blocks=True, lstrip_blocks=True)
     html = env.get_template(TEMPLATE).render(
         title=title, papers=list(papers.values()), others=others, versions=_versions(),
-        generated=datetime.now(UTC).isoformat(timespec="seconds"), papers_file=PAPERS_FILE,
-        command=" ".join([Path(sys.argv[0]).name, *sys.argv[1:]]) if sys.argv and sys.argv[0] else "")
+        generated=datetime.now(UTC).isoformat(timespec="seconds"), papers_file=PAPERS_FILE, command=command)
     target = Path(out_path)
     if target.parent and not target.parent.exists():
         target.parent.mkdir(parents=True, exist_ok=True)
