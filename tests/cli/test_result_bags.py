@@ -111,3 +111,20 @@ def test_line_markers_decode_to_the_rows(tmp_path: Path) -> None:
         assert np.abs(along - k * d).max() < 1e-3  # every end point on a line of the pattern
         assert 0 in k and np.all(marker.points[:, 2] == 0.0)
         assert pose.position[1] == pytest.approx(float(row["lateral_offset_m"]), abs=1e-5)
+
+
+def test_quiet_sim_prints_nothing(tmp_path: Path) -> None:
+    """--quiet: no progress bar, no summary line; the episode is written all the same."""
+    result = runner.invoke(app, ["sim", "field", "--preset", "carrot", "--frames", "2", "-o", str(tmp_path / "e"),
+                                 "-c", str(_tiny_camera(tmp_path)), "--quiet"])
+    assert result.exit_code == 0, result.output
+    assert result.output == "" and (tmp_path / "e" / "bag" / "metadata.yaml").is_file()
+    loud = runner.invoke(app, ["sim", "field", "--preset", "carrot", "--frames", "2", "-o", str(tmp_path / "f"),
+                               "-c", str(_tiny_camera(tmp_path))])
+    assert loud.exit_code == 0 and "wrote 2 frames of carrot" in loud.output
+
+
+def _tiny_camera(folder: Path) -> Path:
+    path = folder / "tiny.yaml"
+    path.write_text("camera: {width_px: 64, height_px: 48}\n")
+    return path

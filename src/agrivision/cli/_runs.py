@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import csv
 import io
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from itertools import chain
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -26,19 +26,42 @@ OutBagOption = Annotated[Path | None, typer.Option(
 MAX_LISTED = 20
 
 
+class Ticker:
+    """What :func:`progress_bar` yields: call it to advance one step; :meth:`set` for a known
+    count; :meth:`note` for a line printed above the bar (both no-ops when quiet)."""
+
+    def __init__(self, bar: Any = None, task: Any = None) -> None:
+        self._bar, self._task = bar, task
+
+    def __call__(self) -> None:
+        if self._bar is not None:
+            self._bar.update(self._task, advance=1)
+
+    def set(self, done: int, total: int | None = None, **fields: Any) -> None:
+        if self._bar is not None:
+            self._bar.update(self._task, completed=done, total=total, **fields)
+
+    def note(self, line: str) -> None:
+        if self._bar is not None:
+            self._bar.console.print(line)
+
+
 @contextmanager
-def progress_bar(description: str, quiet: bool, total: int | None = None) -> Iterator[Callable[[], None]]:
-    """A rich progress bar on stderr (none with ``quiet``); yields the function that advances
-    it by one frame."""
+def progress_bar(description: str, quiet: bool, total: int | None = None,
+                 fields: dict[str, Any] | None = None) -> Iterator[Ticker]:
+    """A rich progress bar on stderr, gone when done (none with ``quiet``): steps done, total,
+    time left and any ``fields`` (``{"loss": nan}`` shows ``loss 0.123`` as :meth:`Ticker.set`
+    updates it)."""
     if quiet:
-        yield lambda: None
+        yield Ticker()
         return
     from rich.console import Console
-    from rich.progress import Progress
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-    with Progress(transient=True, console=Console(stderr=True)) as bar:
-        task = bar.add_task(description, total=total)
-        yield lambda: bar.update(task, advance=1)
+    columns: list[Any] = [TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn()]
+    columns += [TextColumn(f"{name} {{task.fields[{name}]:.3f}}") for name in fields or {}]
+    with Progress(*columns, TimeRemainingColumn(), transient=True, console=Console(stderr=True)) as bar:
+        yield Ticker(bar, bar.add_task(description, total=total, **(fields or {})))
 
 
 def say(quiet: bool, line: str) -> None:

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from agrivision.cli._runs import OutBagOption, QuietOption
+from agrivision.cli._runs import OutBagOption, QuietOption, progress_bar, say
 from agrivision.cli.app import rows_app
 
 
@@ -43,7 +43,7 @@ def rows_detect(
     Example: agrivision rows detect runs/carrot/bag --method pf --input nird -o runs/lines
     """
     from agrivision.cli._result_bag import BASE_FRAME, ResultBag, line_markers
-    from agrivision.cli._runs import no_frame_error, progress_bar, record_skips, say, write_run_metrics
+    from agrivision.cli._runs import no_frame_error, record_skips, write_run_metrics
     from agrivision.config import load_config
     from agrivision.croplines.preview import grid_overlay, row_segments
     from agrivision.croplines.runner import CropLineRunner

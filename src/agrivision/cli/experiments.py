@@ -7,14 +7,17 @@ from typing import Annotated, Any
 
 import typer
 
+from agrivision.cli._runs import QuietOption
 from agrivision.cli.app import app, experiment_app
 from agrivision.errors import ConfigError
 
 
 # --------------------------------------------------------------------------- experiments
-def _echo_lines(lines: Any) -> None:
+def _echo_lines(lines: Any, quiet: bool = False) -> None:
+    """Print an experiment's progress lines as they come (with ``quiet`` run it silently)."""
     for line in lines:
-        typer.echo(line)
+        if not quiet:
+            typer.echo(line)
 
 
 OutOption = Annotated[Path, typer.Option("--out", "-o", help="Output folder.")]
@@ -39,11 +42,12 @@ SIMULATED_EXPERIMENTS = {
 
 
 def _register_simulated(name: str, module: str, help_text: str) -> None:
-    def command(out: OutOption, quick: QuickOption = False, seed: SeedOption = 0) -> None:
+    def command(out: OutOption, quick: QuickOption = False, seed: SeedOption = 0, quiet: QuietOption = False
+                ) -> None:
         import importlib
 
         _echo_lines(importlib.import_module(f"agrivision.experiments.{module}").run(
-            out, quick=quick, seed=seed))
+            out, quick=quick, seed=seed), quiet)
 
     command.__doc__ = help_text
     experiment_app.command(name)(command)
@@ -65,12 +69,13 @@ def experiment_segmentation(
     model: ModelOption = None, epochs: EpochsOption = None,
     labels: Annotated[str, typer.Option(help="Comma-separated label kinds to train on.")]
     = "auto_labels,gt_labels,without_gnss_labels",
+    quiet: QuietOption = False,
 ) -> None:
     """Bakken et al. 2021 Table II: CNN trained on automatic labels vs ground truth vs labels without GNSS."""
     from agrivision.experiments.segmentation import run
 
     _echo_lines(run(out, quick=quick, seed=seed, model=model, epochs=epochs,
-                    labels=[k.strip() for k in labels.split(",") if k.strip()]))
+                    labels=[k.strip() for k in labels.split(",") if k.strip()]), quiet)
 
 
 @experiment_app.command("guidance-predicted")
@@ -80,11 +85,12 @@ def experiment_guidance_predicted(
     checkpoint: Annotated[Path | None, typer.Option(
         help="Use this CNN (e.g. a segmentation run's models/auto_labels/best.pt, same --quick "
              "and --seed) instead of training one.")] = None,
+    quiet: QuietOption = False,
 ) -> None:
     """Bakken et al. 2021 Table III 'predicted masks': yaw / lateral MAE from the CNN's masks."""
     from agrivision.experiments.guidance_predicted import run
 
-    _echo_lines(run(out, quick=quick, seed=seed, model=model, epochs=epochs, checkpoint=checkpoint))
+    _echo_lines(run(out, quick=quick, seed=seed, model=model, epochs=epochs, checkpoint=checkpoint), quiet)
 
 
 @experiment_app.command("closed-loop")
@@ -97,6 +103,7 @@ def experiment_closed_loop(
                                          "its training images.")] = False,
     depth_attitude: Annotated[bool, typer.Option(help="Project masks with the roll / pitch of the "
                                                  "ground plane fitted to the depth image.")] = False,
+    quiet: QuietOption = False,
 ) -> None:
     """Closed-loop row following in the simulator: render, segment, guide, steer, move."""
     from agrivision.experiments.closed_loop import run
@@ -114,7 +121,7 @@ def experiment_closed_loop(
             return model(rgb[None])[0]
 
         segmenter.__name__ = f"cnn {checkpoint}"  # recorded in metrics.json
-    _echo_lines(run(out, quick=quick, seed=seed, segmenter=segmenter, depth_attitude=depth_attitude))
+    _echo_lines(run(out, quick=quick, seed=seed, segmenter=segmenter, depth_attitude=depth_attitude), quiet)
 
 
 @experiment_app.command("stalknet")
@@ -122,12 +129,13 @@ def experiment_stalknet(
     out: OutOption, quick: QuickOption = False, seed: SeedOption = 0,
     detector: Annotated[str | None, typer.Option(help="fasterrcnn-mobilenetv3-fpn (default) | "
                                                  "fasterrcnn-resnet50-fpn")] = None,
+    quiet: QuietOption = False,
 ) -> None:
     """Baweja et al. 2017 (StalkNet) end to end: detector and FCNs trained on one simulated sorghum
     field, count R^2 per range and width MAE at 12 in on another of 29 ranges, with ablations."""
     from agrivision.experiments.stalknet import run
 
-    _echo_lines(run(out, quick=quick, seed=seed, detector_model=detector))
+    _echo_lines(run(out, quick=quick, seed=seed, detector_model=detector), quiet)
 
 
 #: Experiments on real public data: name -> (module, dataset folder, what the folder holds, help).
@@ -156,6 +164,7 @@ def _register_real_data(name: str, module: str, folder: str, holds: str, help_te
     def command(
         out: OutOption,
         data: DatasetOption = None,
+        quiet: QuietOption = False,
     ) -> None:
         import importlib
 
@@ -164,7 +173,7 @@ def _register_real_data(name: str, module: str, folder: str, holds: str, help_te
         root = data if data is not None else default_datasets_root() / folder
         if not root.is_dir():
             raise ConfigError(f"{root}: {folder} folder not found (use --data)")
-        _echo_lines(importlib.import_module(f"agrivision.experiments.{module}").run(root, out))
+        _echo_lines(importlib.import_module(f"agrivision.experiments.{module}").run(root, out), quiet)
 
     command.__doc__ = (f"{help_text}\n\nData: the {folder} folder ({holds}) of ../shared/datasets "
                        "or $AGRIVISION_DATASETS, or --data.")
@@ -181,6 +190,7 @@ def demo(
     out: Annotated[Path, typer.Option("--out", "-o", help="Output folder.")] = Path("out/demo"),
     datasets: Annotated[Path | None, typer.Option(help="Shared datasets folder (default: "
                                                   "../shared/datasets or $AGRIVISION_DATASETS).")] = None,
+    quiet: QuietOption = False,
 ) -> None:
     """Run what agrivision can show today and write it to OUT.
 
@@ -194,8 +204,7 @@ def demo(
     """
     from agrivision.demo import run_demo
 
-    for line in run_demo(out, datasets):
-        typer.echo(line)
+    _echo_lines(run_demo(out, datasets), quiet)
 
 
 
@@ -207,6 +216,7 @@ def report(
                                                show_default=False)],
     out: Annotated[Path, typer.Option("--out", "-o", help="The HTML file to write.")] = Path("report.html"),
     title: Annotated[str, typer.Option(help="Title of the page.")] = "agrivision report",
+    quiet: QuietOption = False,
 ) -> None:
     """Write one self-contained HTML page (figures embedded, opens offline) from run folders.
 
@@ -224,4 +234,5 @@ def report(
     for record in records:
         for problem in record.problems:
             typer.echo(f"agrivision: warning: {problem}", err=True)
-    typer.echo(f"wrote {target} ({len(records)} runs)")
+    if not quiet:
+        typer.echo(f"wrote {target} ({len(records)} runs)")

@@ -7,7 +7,7 @@ from typing import Annotated, Any
 
 import typer
 
-from agrivision.cli._runs import OutBagOption, QuietOption
+from agrivision.cli._runs import OutBagOption, QuietOption, progress_bar, say
 from agrivision.cli.app import app
 
 
@@ -36,6 +36,7 @@ def train(
     = False,
     overwrite: Annotated[bool, typer.Option(help="Replace what an earlier agrivision run wrote in OUT "
                                             "(other files are kept).")] = False,
+    quiet: QuietOption = False,
 ) -> None:
     """Train a crop-row segmentation CNN (Bakken et al. 2021 Sec. III-B: cross-entropy ignoring class 0,
     Adadelta, 20 % validation split, early stopping on the lowest validation loss).
@@ -80,29 +81,24 @@ def train(
         for produced in (LAST_CHECKPOINT, BEST_CHECKPOINT, HISTORY_FILE):
             writer.path(produced)  # refuses a foreign file of that name
             writer.record(produced)
-        result = _train_with_progress(cfg, train_ds, val_ds, out, resume, run_training)
+        result = _train_with_progress(cfg, train_ds, val_ds, out, resume, run_training, quiet)
         writer.write_config(cfg, name="train_config.yaml")
     stop = "stopped early, " if result.stopped_early else ""
-    typer.echo(f"{stop}best epoch {result.best_epoch} -> {result.best_path}")
+    say(quiet, f"{stop}best epoch {result.best_epoch} -> {result.best_path}")
 
 
 def _train_with_progress(cfg: Any, train_ds: Any, val_ds: Any, out: Path, resume: bool,
-                         run_training: Any) -> Any:
-    """Run the training with a rich progress bar and one line per epoch."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-
-    with Progress("[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
-                  TextColumn("{task.fields[scores]}"), TimeRemainingColumn()) as bar:
-        task = bar.add_task(f"training {cfg.model}", total=cfg.epochs, scores="")
+                         run_training: Any, quiet: bool) -> Any:
+    """Run the training with a progress bar over the epochs and one line per epoch (neither
+    with ``quiet``)."""
+    with progress_bar(f"training {cfg.model}", quiet, total=cfg.epochs) as ticker:
 
         def report(r: dict[str, Any]) -> None:
-            scores = (f"train loss {r['train_loss']:.4f}, val loss {r['val_loss']:.4f}, "
-                      f"val mIoU {r['val_miou']:.3f}")
-            bar.console.print(f"epoch {int(r['epoch'])}: {scores} (best epoch {r['best_epoch']})")
-            bar.update(task, completed=int(r["epoch"]), scores=scores)
+            ticker.note(f"epoch {int(r['epoch'])}: train loss {r['train_loss']:.4f}, val loss "
+                        f"{r['val_loss']:.4f}, val mIoU {r['val_miou']:.3f} (best epoch {r['best_epoch']})")
+            ticker.set(int(r["epoch"]), cfg.epochs)
 
         result = run_training(cfg, train_ds, val_ds, out, resume=resume, progress=report)
-        bar.update(task, total=len(result.history), completed=len(result.history))
     return result
 
 
@@ -130,7 +126,7 @@ def segment(
     1280x720. Unreadable images are skipped and listed too; the batch goes on.
     """
     from agrivision.cli._result_bag import ResultBag
-    from agrivision.cli._runs import no_frame_error, progress_bar, record_skips, say, write_run_metrics
+    from agrivision.cli._runs import no_frame_error, record_skips, write_run_metrics
     from agrivision.config import load_config
     from agrivision.io.runs import RunWriter
     from agrivision.learn.segmenter import SegmentRunner, load_segmenter

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from agrivision.cli._runs import OutBagOption, QuietOption
+from agrivision.cli._runs import OutBagOption, QuietOption, progress_bar, say
 from agrivision.cli.app import app
 
 ConfigOption = Annotated[Path | None, typer.Option("--config", "-c", help="YAML config (topics, mount, "
@@ -48,7 +48,7 @@ def label(
     Example: agrivision label runs/slalom/bag --rowmap runs/slalom/rowmap.geojson -o runs/labels
     """
     from agrivision.cli._result_bag import ResultBag
-    from agrivision.cli._runs import no_frame_error, progress_bar, record_skips, say, write_run_metrics
+    from agrivision.cli._runs import no_frame_error, record_skips, write_run_metrics
     from agrivision.config import load_config
     from agrivision.geometry import PinholeCamera
     from agrivision.io.masks import overlay
@@ -114,7 +114,7 @@ def guide(
     Example: agrivision guide runs/labels/masks --camera realsense_model.xml -o runs/guidance
     """
     from agrivision.cli._result_bag import ResultBag
-    from agrivision.cli._runs import no_frame_error, progress_bar, record_skips, say, write_run_metrics
+    from agrivision.cli._runs import no_frame_error, record_skips, write_run_metrics
     from agrivision.config import load_config
     from agrivision.errors import ConfigError
     from agrivision.geometry import PinholeCamera

@@ -7,6 +7,7 @@ from typing import Annotated
 
 import typer
 
+from agrivision.cli._runs import QuietOption, progress_bar, say
 from agrivision.cli.app import sim_app
 from agrivision.errors import ConfigError
 
@@ -56,6 +57,7 @@ def sim_field(
     overwrite: Annotated[bool, typer.Option(help="Replace a non-empty output folder.")] = False,
     config: Annotated[Path | None, typer.Option("--config", "-c", help="YAML config (camera, "
                                                 "mount, GNSS).")] = None,
+    quiet: QuietOption = False,
 ) -> None:
     """Simulate a drive along a crop row and write it as rosbag2 + GeoJSON + ground truth.
 
@@ -63,8 +65,6 @@ def sim_field(
         agrivision sim field --preset strawberry-slalom --frames 60 --seed 1 --out runs/slalom
         agrivision sim field --preset carrot --field weed_density_per_m2=10 --preview -o runs/c
     """
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
-
     from agrivision.config import load_config
     from agrivision.io.episode import PREVIEW_FILE
     from agrivision.io.masks import write_image
@@ -81,15 +81,12 @@ def sim_field(
                        field_overrides=overrides)
     spec.resolved_preset()  # fail on a bad preset / parameter before any output is made
     cfg = load_config(config)
-    with Progress("[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
-                  TimeRemainingColumn(), transient=True) as bar:
-        task = bar.add_task(f"rendering {preset}", total=frames)
-        summary, renderings = simulate_episode(
-            spec, out, cfg, overwrite=overwrite, keep_renderings=preview,
-            progress=lambda done, total: bar.update(task, completed=done))
+    with progress_bar(f"rendering {preset}", quiet, total=frames) as ticker:
+        summary, renderings = simulate_episode(spec, out, cfg, overwrite=overwrite, keep_renderings=preview,
+                                               progress=ticker.set)
     if preview:
         write_image(out / PREVIEW_FILE, contact_sheet(renderings))
-    typer.echo(f"wrote {summary.frames} frames of {preset} (row {summary.row}, "
+    say(quiet, f"wrote {summary.frames} frames of {preset} (row {summary.row}, "
                f"{summary.triangles} triangles) to {out}")
 
 
@@ -109,6 +106,7 @@ def sim_stalks(
     = STALK_REFERENCE_WIDTH_PX,
     height: Annotated[int, typer.Option(help="Image height (px).")] = 960,
     overwrite: Annotated[bool, typer.Option(help="Replace a non-empty output folder.")] = False,
+    quiet: QuietOption = False,
 ) -> None:
     """Simulate a sorghum row of 7 ft ranges and 5 ft alleys (Baweja et al. 2017), driven past
     by a flash-lit stereo camera at 0.8 m; write rosbag2 + exact stalk truth.
@@ -117,8 +115,6 @@ def sim_stalks(
         agrivision sim stalks runs/sorghum --seed 1
         agrivision sim stalks runs/small --ranges 2 --width 640 --height 480
     """
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
-
     from agrivision.sim.stalkfield import StalkFieldSpec, simulate_stalk_field
 
     if seed < 0:
@@ -127,10 +123,7 @@ def sim_stalks(
     spec = StalkFieldSpec(ranges=ranges, width_px=width, height_px=height,
                           focal_px=base.focal_px * width / STALK_REFERENCE_WIDTH_PX)
     frames = len(spec.view_x())
-    with Progress("[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
-                  TimeRemainingColumn(), transient=True) as bar:
-        task = bar.add_task(f"rendering {ranges} ranges", total=frames)
-        summary = simulate_stalk_field(spec, out, seed=seed, overwrite=overwrite,
-                                       progress=lambda done, total: bar.update(task, completed=done))
-    typer.echo(f"wrote {summary.frames} stereo pairs of {summary.ranges} ranges ({summary.stalks} stalks, "
+    with progress_bar(f"rendering {ranges} ranges", quiet, total=frames) as ticker:
+        summary = simulate_stalk_field(spec, out, seed=seed, overwrite=overwrite, progress=ticker.set)
+    say(quiet, f"wrote {summary.frames} stereo pairs of {summary.ranges} ranges ({summary.stalks} stalks, "
                f"{summary.tillers} tillers, {summary.render_s_per_pair:.2f} s per pair) to {out}")

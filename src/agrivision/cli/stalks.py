@@ -10,7 +10,7 @@ from typing import Annotated, Any
 
 import typer
 
-from agrivision.cli._runs import OutBagOption, QuietOption
+from agrivision.cli._runs import OutBagOption, QuietOption, progress_bar, say
 from agrivision.cli.app import app
 
 stalks_app = typer.Typer(help="Stalk count and width from stereo images (Baweja et al. 2017, StalkNet).",
@@ -71,7 +71,7 @@ def stalks_measure(
     Example: agrivision stalks measure runs/plots --detector det.onnx --segmenter fcn.onnx -o runs/stalks
     """
     from agrivision.cli._result_bag import CAMERA_OPTICAL_FRAME, ResultBag, stalk_markers
-    from agrivision.cli._runs import no_frame_error, progress_bar, record_skips, say, write_run_metrics
+    from agrivision.cli._runs import no_frame_error, record_skips, write_run_metrics
     from agrivision.config import load_config
     from agrivision.errors import ConfigError
     from agrivision.io.runs import RunWriter
@@ -132,13 +132,6 @@ def stalks_measure(
 
 
 
-def _progress_bar(description: str) -> Any:
-    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
-
-    return Progress(TextColumn(description), BarColumn(), TextColumn("{task.completed}/{task.total}"),
-                    TextColumn("loss {task.fields[loss]:.3f}"), TimeRemainingColumn(), transient=True)
-
-
 @stalks_app.command("train-detector")
 def stalks_train_detector(
     episodes: Annotated[list[Path], typer.Argument(help="Stalk-field episodes (`agrivision sim stalks`) "
@@ -153,6 +146,7 @@ def stalks_train_detector(
                                                 "default on).")] = None,
     max_images: Annotated[int | None, typer.Option(help="Train on at most this many images (evenly "
                                                    "spread; the paper: 400).")] = None,
+    quiet: QuietOption = False,
 ) -> None:
     """Train the Faster R-CNN stalk detector from scratch on simulated plots (Baweja et al. 2017
     Sec. 3.2: images rotated by 90 deg, NMS 0.2, 2000 proposals).
@@ -166,12 +160,11 @@ def stalks_train_detector(
     given = {k: v for k, v in {"model": model, "epochs": epochs, "rotate": rotate}.items() if v is not None}
     cfg = load_config(config, {"stalk_detector": given} if given else None)
     images, boxes = detector_set(episodes, max_images, cfg)
-    typer.echo(f"training on {len(images)} images with {sum(len(b) for b in boxes)} stalk boxes")
-    with _progress_bar("detector") as bar:
-        task = bar.add_task("train", total=None, loss=float("nan"))
+    say(quiet, f"training on {len(images)} images with {sum(len(b) for b in boxes)} stalk boxes")
+    with progress_bar("training the detector", quiet, fields={"loss": float("nan")}) as ticker:
         result = train_detector(images, boxes, cfg.stalk_detector, out,
-                                progress=lambda i, n, loss: bar.update(task, completed=i, total=n, loss=loss))
-    typer.echo(f"wrote {out} ({result['iterations']} iterations, {result['seconds_per_iteration']:.2f} s each)")
+                                progress=lambda i, n, loss: ticker.set(i, n, loss=loss))
+    say(quiet, f"wrote {out} ({result['iterations']} iterations, {result['seconds_per_iteration']:.2f} s each)")
 
 
 @stalks_app.command("train-segmenter")
@@ -187,6 +180,7 @@ def stalks_train_segmenter(
                                                 help="YAML config (stalk_segmenter).")] = None,
     model: Annotated[str | None, typer.Option(help="fcn-resnet18 (default) | fcn-resnet50")] = None,
     epochs: Annotated[int | None, typer.Option(help="Training epochs.")] = None,
+    quiet: QuietOption = False,
 ) -> None:
     """Train the stalk / background FCN on snips of the stalks' boxes (Baweja et al. 2017 Sec. 3.3),
     or on whole images with --whole-image.
@@ -209,12 +203,12 @@ def stalks_train_segmenter(
     else:
         inputs, masks = snip_set(episodes, snips, seg.pad_px, seg.seed, cfg)
     task = IMAGE_SEGMENTER_TASK if whole_image else SNIP_SEGMENTER_TASK
-    typer.echo(f"training on {len(inputs)} {'images' if whole_image else 'snips'}")
-    with _progress_bar("segmenter") as bar:
-        bar_task = bar.add_task("train", total=seg.epochs, loss=float("nan"))
+    say(quiet, f"training on {len(inputs)} {'images' if whole_image else 'snips'}")
+    with progress_bar("training the segmenter", quiet, total=seg.epochs,
+                      fields={"loss": float("nan")}) as ticker:
         train_snip_segmenter(inputs, masks, seg, out, task=task,
-                             progress=lambda e, n, loss: bar.update(bar_task, completed=e, total=n, loss=loss))
-    typer.echo(f"wrote {out}")
+                             progress=lambda e, n, loss: ticker.set(e, n, loss=loss))
+    say(quiet, f"wrote {out}")
 
 
 @stalks_app.command("export")
