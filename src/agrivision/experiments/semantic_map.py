@@ -108,11 +108,47 @@ def run(out: str | Path, quick: bool = False, seed: int = 0) -> Iterator[str]:
                                        "floor_clearance_m": clearance})
         metrics[name] = score_refinement(noisy, true_class, poses, variant)
     write_results(out, metrics, config, experiment="semantic_map")
+    plot_map(out / "map_views.png", noisy, true_class, poses)
     paper = metrics["paper"]
     assert isinstance(paper, dict)
     yield (f"{paper['traversed_voxels']} traversed voxels; {paper['turned_to_tree']} of "
            f"{paper['building_or_pavement_before']} building / pavement turned to tree; accuracy "
            f"{paper['accuracy_before']:.3f} -> {paper['accuracy_after']:.3f}; wrote {out / 'metrics.json'}")
+
+
+#: Colours of the map views by class index (building, tree, pavement).
+CLASS_COLOURS = ("tab:grey", "tab:green", "tab:orange")
+
+
+def plot_map(path: Path, noisy: LabelVoxelMap, true_class: NDArray[np.int64], poses: list[SE3]) -> None:
+    """Top and side views of the voxel map: each voxel's most probable label from the noisy
+    labels (before refinement) beside its true class, with the robot's path."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from agrivision.mapping.voxels import voxel_centres
+
+    centres = voxel_centres(noisy.keys, noisy.voxel_size_m)
+    labelled = noisy.counts.argmax(axis=1)
+    path_xy = np.array([p.translation for p in poses])
+    fig, axes = plt.subplots(2, 2, figsize=(11, 5.5), sharex=True)
+    for col, (classes, title) in enumerate(((labelled, "most probable label (noisy labels)"),
+                                            (true_class, "true class"))):
+        for row, (axis, name) in enumerate(((1, "y (m)"), (2, "z (m)"))):
+            ax = axes[row, col]
+            for c, colour in enumerate(CLASS_COLOURS):
+                sel = classes == c
+                ax.scatter(centres[sel, 0], centres[sel, axis], s=4, c=colour, label=noisy.classes[c])
+            ax.plot(path_xy[:, 0], path_xy[:, axis], "r-", lw=1, label="robot path")
+            ax.set_ylabel(name)
+            ax.set_title(f"{title}: {'top' if row == 0 else 'side'} view", fontsize=9)
+        axes[1, col].set_xlabel("x along the aisle (m)")
+    axes[0, 0].legend(fontsize=7, markerscale=3, loc="upper right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
 
 
 def score_refinement(noisy: LabelVoxelMap, true_class: NDArray[np.int64], poses: list[SE3],
