@@ -115,8 +115,8 @@ def test_line_markers_decode_to_the_rows(tmp_path: Path) -> None:
 
 def test_quiet_sim_prints_nothing(tmp_path: Path) -> None:
     """--quiet: no progress bar, no summary line; the episode is written all the same."""
-    result = runner.invoke(app, ["sim", "field", "--preset", "carrot", "--frames", "2", "-o", str(tmp_path / "e"),
-                                 "-c", str(_tiny_camera(tmp_path)), "--quiet"])
+    result = runner.invoke(app, ["sim", "field", "--preset", "carrot", "--frames", "2", "-o",
+                                 str(tmp_path / "e"), "-c", str(_tiny_camera(tmp_path)), "--quiet"])
     assert result.exit_code == 0, result.output
     assert result.output == "" and (tmp_path / "e" / "bag" / "metadata.yaml").is_file()
     loud = runner.invoke(app, ["sim", "field", "--preset", "carrot", "--frames", "2", "-o", str(tmp_path / "f"),

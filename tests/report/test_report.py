@@ -48,7 +48,8 @@ def test_every_experiment_that_writes_metrics_has_a_section():
 def test_rows_beside_the_paper_and_goal_status(tmp_path):
     folder = _run(tmp_path / "stalknet", {"experiment": "stalknet", "count.r2": 0.97, "width.mae_mm": 1.54,
                                           "detection.ap50": None, "seconds_per_image": 0.97,
-                                          "timings_s.train_detector_rotated_s": 1330.0}, png=True)
+                                          "timings_s.train_detector_rotated_s": 1330.0, "run_seconds": 4321.0},
+                  png=True)
     view = run_view(read_run(folder))
     rows = {r.what: r for r in view.rows}
     assert rows["count per range, R^2"].status == "met" and rows["count per range, R^2"].ours == "0.970"
@@ -57,7 +58,7 @@ def test_rows_beside_the_paper_and_goal_status(tmp_path):
     assert (width.status, width.ours, width.paper, width.goal) == ("missed", "1.54 mm", "2.76 mm", "<= 1 mm")
     assert rows["detection AP50"].status == "no value" and rows["detection AP50"].ours == "—"
     assert (view.goals_met, view.goals) == (1, 3)  # count met; width missed; AP50 absent (speed: benchmarks)
-    assert ("train_detector_rotated_s", "1330.0 s") in [(k[10:], v) for k, v in view.timings]
+    assert view.timings == [("whole run", "4321.0 s"), ("train_detector_rotated_s", "1330.0 s")]
     assert any("detection.ap50" in p for p in view.problems)  # the null metric is named
     captions = [f.caption for f in view.figures]
     assert "overlay_000000.png" in captions and "ours beside the paper's figures" in captions

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -39,11 +40,18 @@ def experiment_config(quick: bool) -> AgrivisionConfig:
     return AgrivisionConfig(camera=CameraConfig(width_px=w, height_px=h))
 
 
+#: When each experiment folder was checked (:func:`check_output`, the first step of every
+#: experiment): :func:`write_results`, the last, records the run time from it.
+_STARTED: dict[Path, float] = {}
+
+
 def check_output(out: Path) -> Path:
-    """The experiment folder: created; a path that exists and is no folder is an error."""
+    """The experiment folder: created; a path that exists and is no folder is an error. Starts
+    the experiment's clock (``run_seconds`` in its metrics.json)."""
     if out.exists() and not out.is_dir():
         raise ConfigError(f"{out}: experiment output exists and is not a folder")
     out.mkdir(parents=True, exist_ok=True)
+    _STARTED[out.resolve()] = time.perf_counter()
     return out
 
 
@@ -114,11 +122,15 @@ def episode_truth(folder: Path, config: AgrivisionConfig, model: FieldModel) -> 
 def write_results(out: Path, metrics: dict[str, Any], config: AgrivisionConfig, experiment: str) -> Path:
     """Write ``metrics.json`` (flat dotted keys such as ``straight.with_gnss.miou``, sorted,
     NaN as null; ``experiment``: the experiment's module name, which ``agrivision report``
-    files it under) and ``config.yaml`` into ``out``."""
+    files it under; ``run_seconds``: the time since :func:`check_output` made ``out``) and
+    ``config.yaml`` into ``out``."""
     out.mkdir(parents=True, exist_ok=True)
     write_resolved_config(out, config)
     path = out / "metrics.json"
     flat = {**flatten(metrics), "experiment": experiment}
+    started = _STARTED.pop(out.resolve(), None)
+    if started is not None:
+        flat["run_seconds"] = time.perf_counter() - started
     write_text_atomic(path, json.dumps(_jsonable(flat), indent=2, sort_keys=True) + "\n")
     return path
 

@@ -30,7 +30,7 @@ from numpy.typing import NDArray
 from agrivision.config import AgrivisionConfig
 from agrivision.croplines.vegetation import ndvi, nir_segmentation, threshold_global
 from agrivision.errors import AgrivisionError, DataFormatError
-from agrivision.experiments.common import write_results
+from agrivision.experiments.common import check_output, write_results
 from agrivision.io.masks import overlay, read_image, read_mask_png, write_image
 
 IMAGE_DIR, MASK_DIR = "images", "masks"
@@ -114,7 +114,7 @@ def run(data_dir: str | Path, out: str | Path, limit: int | None = None) -> Iter
         out: output folder (``metrics.json``, ``config.yaml``, ``worst_<id>.png``).
         limit: score only the first ``limit`` samples (sorted ids).
     """
-    data, target = Path(data_dir), Path(out)
+    data, target = Path(data_dir), check_output(Path(out))
     samples = list_samples(data)[:limit]
     per_image: dict[str, dict[str, dict[str, float]]] = {}
     worst: tuple[float, str, dict[str, NDArray[np.bool_]]] | None = None

@@ -130,8 +130,11 @@ def run_view(record: RunRecord) -> RunView:
         numbers = [(k, _fmt(record.value(k))) for k in sorted(record.metrics) if record.value(k) is not None]
         view.loose = numbers[:MAX_LOOSE_METRICS]
     if record.metrics is not None:
-        view.timings = [(k, f"{record.value(k):.1f} s") for k in sorted(record.metrics)
-                        if k.startswith("timings_s.") and record.value(k) is not None]
+        run_seconds = record.value("run_seconds")
+        if run_seconds is not None:
+            view.timings.append(("whole run", f"{run_seconds:.1f} s"))
+        view.timings += [(k.removeprefix("timings_s."), f"{record.value(k):.1f} s")
+                         for k in sorted(record.metrics) if k.startswith("timings_s.") and record.value(k) is not None]
     if chart[0]:
         view.figures.append(Figure("ours beside the paper's figures", paper_chart(*chart)))
     stalks_csv = record.path / "stalks.csv"
