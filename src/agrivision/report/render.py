@@ -133,8 +133,10 @@ def run_view(record: RunRecord) -> RunView:
         run_seconds = record.value("run_seconds")
         if run_seconds is not None:
             view.timings.append(("whole run", f"{run_seconds:.1f} s"))
-        view.timings += [(k.removeprefix("timings_s."), f"{record.value(k):.1f} s")
-                         for k in sorted(record.metrics) if k.startswith("timings_s.") and record.value(k) is not None]
+        for key in sorted(k for k in record.metrics if k.startswith("timings_s.")):
+            seconds = record.value(key)
+            if seconds is not None:
+                view.timings.append((key.removeprefix("timings_s."), f"{seconds:.1f} s"))
     if chart[0]:
         view.figures.append(Figure("ours beside the paper's figures", paper_chart(*chart)))
     stalks_csv = record.path / "stalks.csv"
