@@ -307,6 +307,15 @@ class VegetationConfig(StageConfig):
     plane_max_points: int = Field(5000, ge=3, description="points that score each hypothesis")
     plane_min_inlier_ratio: float = Field(0.2, ge=0.0, le=1.0,
                                           description="smaller share of ground points: no plane")
+    plane_stride: int = Field(
+        4, ge=1, description="fit the ground plane to every n-th pixel's point in each direction (ours; "
+                             "1: all 307k points of a 640x480 frame, as the paper)")
+    plane_tracking: bool = Field(
+        True, description="keep the last frame's ground plane while it still holds the ground (ours; "
+                          "False: a fresh RANSAC fit every frame, as the paper)")
+    plane_track_ratio: float = Field(
+        0.9, gt=0.0, le=1.0, description="tracking: refit (RANSAC) when the tracked plane's inlier share "
+                                         "falls below this fraction of its share at the last fit")
     height_scale_m: float = Field(0.10, gt=0.0,
                                   description="NIRD: plants taller than this count fully")
     grid_x_min_m: float = Field(0.3, description="grid: nearest forward distance from the camera foot")

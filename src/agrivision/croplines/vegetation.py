@@ -74,6 +74,7 @@ from agrivision.geometry.planes import (
     estimate_ground_plane,
     height_above_plane,
     plane_frame,
+    refit_plane,
 )
 from agrivision.geometry.transforms import SE3, Mount
 
@@ -96,6 +97,10 @@ EPS = 1e-6
 # agrivision.config beside VegetationConfig.
 #: Ground-ray tables a pipeline keeps (fixed camera poses; a pose per frame clears them).
 MAX_CACHED_LOOKUPS = 4
+#: Plane tracking needs at least this many inliers of the tracked plane (else: RANSAC).
+MIN_TRACK_POINTS = 100
+#: Least-squares refinements of a tracked plane per frame.
+TRACK_REFINEMENTS = 3
 #: Automatic global thresholds by name (scikit-image).
 GLOBAL_THRESHOLDS: dict[str, Callable[[FloatArray], float]] = {
     "otsu": threshold_otsu, "li": threshold_li}
@@ -638,6 +643,10 @@ class VegetationPipeline:
         self.grid = ground_grid(self.config)
         # Ground-ray tables of fixed camera poses (cameras without depth): one per pose.
         self._lookups: dict[tuple[PinholeCamera, bytes], GroundLookup] = {}
+        # The tracked ground plane and its inlier share at its last RANSAC fit.
+        self._tracked: tuple[Plane, float] | None = None
+        #: Whether the last frame's plane was a fresh RANSAC fit (False: tracked).
+        self.plane_refitted = False
 
     def run(
         self,
@@ -681,9 +690,7 @@ class VegetationPipeline:
                 assert camera is not None  # _check_inputs: depth comes with its camera
                 with timer("plane"):  # point cloud + RANSAC (the paper's "3D data preparation")
                     points = points_from_depth(depth, camera)
-                    plane = estimate_ground_plane(
-                        points, np.random.default_rng(cfg.seed), cfg.plane_threshold_m,
-                        cfg.plane_iterations, cfg.plane_max_points, cfg.plane_min_inlier_ratio)
+                    plane = self._ground_plane(points[::cfg.plane_stride, ::cfg.plane_stride])
                     ground_from_optical = plane_frame(plane)
                 if cfg.method == "nird":
                     with timer("height"):
@@ -710,6 +717,31 @@ class VegetationPipeline:
                 ground_points = skeleton_points(skeleton, self.grid)
         return VegetationResult(pixel_values, height, grid_values, seen, binary, skeleton, ground_points,
                                 plane, ground_from_optical, self.grid, timer.ms)
+
+    def _ground_plane(self, points: FloatArray) -> Plane:
+        """The ground plane of a frame's (sub-sampled) points: the tracked plane refined by one
+        total-least-squares fit to its inliers while its inlier share stays above
+        ``plane_track_ratio`` of the share at its last RANSAC fit, else a fresh RANSAC fit."""
+        cfg = self.config
+        finite = points.reshape(-1, 3)
+        finite = finite[np.isfinite(finite).all(axis=1)]
+        if cfg.plane_tracking and self._tracked is not None and len(finite) >= MIN_TRACK_POINTS:
+            plane, fitted_share = self._tracked
+            for _ in range(TRACK_REFINEMENTS):  # refit to the inliers, as RANSAC's refinement does
+                inliers = np.abs(plane.signed_distance(finite)) <= cfg.plane_threshold_m
+                if inliers.sum() < MIN_TRACK_POINTS:
+                    break
+                plane = refit_plane(finite[inliers], plane)
+            inliers = np.abs(plane.signed_distance(finite)) <= cfg.plane_threshold_m
+            share = float(inliers.mean())
+            if share >= cfg.plane_track_ratio * fitted_share and inliers.sum() >= MIN_TRACK_POINTS:
+                self.plane_refitted = False
+                return Plane(plane.normal, plane.offset, share)
+        plane = estimate_ground_plane(points, np.random.default_rng(cfg.seed), cfg.plane_threshold_m,
+                                      cfg.plane_iterations, cfg.plane_max_points, cfg.plane_min_inlier_ratio)
+        self._tracked = (plane, plane.inlier_ratio)
+        self.plane_refitted = True
+        return plane
 
     def _lookup(self, camera: PinholeCamera, ground_from_optical: SE3) -> GroundLookup:
         key = (camera, ground_from_optical.matrix.tobytes())

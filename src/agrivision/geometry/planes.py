@@ -151,6 +151,28 @@ def estimate_ground_plane(
     return Plane(normal, offset, ratio)
 
 
+def refit_plane(points: ArrayLike, like: Plane, inlier_ratio: float | None = None) -> Plane:
+    """The total-least-squares plane through ``(N, 3)`` points, its normal on the side of
+    ``like``'s (used to track a plane from frame to frame).
+
+    Args:
+        points: ``(N, 3)`` finite points (N >= 3), e.g. the inliers of ``like``.
+        like: the plane whose "up" side the result keeps.
+        inlier_ratio: stored on the result (default ``like``'s).
+
+    Raises:
+        GeometryError: fewer than 3 points, or collinear ones.
+    """
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if len(p) < 3:
+        raise GeometryError(f"plane refit: expected at least 3 points, got {len(p)}")
+    params = _plane_refit(p)
+    normal, offset = params[:3], float(params[3])
+    if float(normal @ like.normal) < 0:
+        normal, offset = -normal, -offset
+    return Plane(normal, offset, like.inlier_ratio if inlier_ratio is None else inlier_ratio)
+
+
 def height_above_plane(points: ArrayLike, plane: Plane) -> Float32Array:
     """Height (m) of each point above ``plane`` (> 0 on the camera's side).
 
