@@ -254,9 +254,17 @@ def ndvi(red: ArrayLike, nir: ArrayLike) -> Float32Array:
 # ============================================================================ 2. height
 
 
-def points_from_depth(depth: ArrayLike, camera: PinholeCamera) -> FloatArray:
+def points_from_depth(depth: ArrayLike, camera: PinholeCamera,
+                      normalized: FloatArray | None = None) -> FloatArray:
     """``(H, W)`` depth (m along the optical axis; 0, negative, NaN or inf = no return) to
     ``(H, W, 3)`` optical-frame points, NaN where there is no return.
+
+    Args:
+        depth: the depth image.
+        camera: its camera.
+        normalized: ``camera.normalized_coords(camera.pixel_grid())``, ``(H, W, 2)``, when the
+            caller keeps it (it is the same for every frame of a camera; undistorting 307k
+            pixels costs more than the rest of this function).
 
     Raises:
         DataFormatError: ``depth`` is not ``(H, W)`` of the camera's size, or has no valid return.
@@ -274,7 +282,10 @@ def points_from_depth(depth: ArrayLike, camera: PinholeCamera) -> FloatArray:
     if not valid.any():
         raise DataFormatError("depth: no valid return (all pixels 0, negative or NaN); expected "
                               "depth in metres with 0 / NaN only where there is no return")
-    return camera.depth_to_points(np.where(valid, d, 0.0))
+    if normalized is None:
+        return camera.depth_to_points(np.where(valid, d, 0.0))
+    z = np.where(valid, d, np.nan)
+    return np.stack([normalized[..., 0] * z, normalized[..., 1] * z, z], axis=-1)
 
 
 
@@ -364,8 +375,8 @@ def reproject_to_grid(
     if p.shape != v.shape + (3,):
         raise DataFormatError(f"points: expected shape {v.shape + (3,)} for values of {v.shape}, got {p.shape}")
     valid = np.all(np.isfinite(p), axis=-1)
-    if project_points_to_plane:
-        xy = ground_from_optical.apply(p)[..., :2]
+    if project_points_to_plane:  # only ground x, y: two rows of the transform, contiguous output
+        xy = p @ ground_from_optical.rotation[:2].T + ground_from_optical.translation[:2]
     else:
         ground, hit = ray_plane_intersection(ground_from_optical.translation,
                                              ground_from_optical.rotate(p))
@@ -643,6 +654,8 @@ class VegetationPipeline:
         self.grid = ground_grid(self.config)
         # Ground-ray tables of fixed camera poses (cameras without depth): one per pose.
         self._lookups: dict[tuple[PinholeCamera, bytes], GroundLookup] = {}
+        # Normalised pixel coordinates per camera (depth to points).
+        self._rays: dict[PinholeCamera, FloatArray] = {}
         # The tracked ground plane and its inlier share at its last RANSAC fit.
         self._tracked: tuple[Plane, float] | None = None
         #: Whether the last frame's plane was a fresh RANSAC fit (False: tracked).
@@ -689,7 +702,7 @@ class VegetationPipeline:
             if depth is not None:
                 assert camera is not None  # _check_inputs: depth comes with its camera
                 with timer("plane"):  # point cloud + RANSAC (the paper's "3D data preparation")
-                    points = points_from_depth(depth, camera)
+                    points = points_from_depth(depth, camera, self._normalized(camera))
                     plane = self._ground_plane(points[::cfg.plane_stride, ::cfg.plane_stride])
                     ground_from_optical = plane_frame(plane)
                 if cfg.method == "nird":
@@ -717,6 +730,14 @@ class VegetationPipeline:
                 ground_points = skeleton_points(skeleton, self.grid)
         return VegetationResult(pixel_values, height, grid_values, seen, binary, skeleton, ground_points,
                                 plane, ground_from_optical, self.grid, timer.ms)
+
+    def _normalized(self, camera: PinholeCamera) -> FloatArray:
+        """The undistorted normalised coordinates of every pixel of ``camera`` (kept per camera)."""
+        if camera not in self._rays:
+            if len(self._rays) >= MAX_CACHED_LOOKUPS:
+                self._rays.clear()
+            self._rays[camera] = camera.normalized_coords(camera.pixel_grid())
+        return self._rays[camera]
 
     def _ground_plane(self, points: FloatArray) -> Plane:
         """The ground plane of a frame's (sub-sampled) points: the tracked plane refined by one
