@@ -1,8 +1,10 @@
 """Seed 4 per-frame cost at 640x480 on one core: segmentation + RANSAC + particle filter.
 
 Renders a short carrot drive (simulator), then times each stage over its frames (median).
-Baselines in the same run: NIR-only segmentation with a known flat-ground pose (no point
-cloud, no plane fit), and the paper's figures (15 + 83 + 145 = 243 ms).
+Baselines in the same run: the segmentation with a fresh RANSAC plane on all 307k points every
+frame (``plane_stride=1, plane_tracking=False``, as the paper and as agrivision did before
+plane tracking), NIR-only segmentation with a known flat-ground pose (no point cloud, no plane
+fit), and the paper's figures (15 + 83 + 145 = 243 ms).
 
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/crop_lines_ms.py [--frames 20]
 """
@@ -45,11 +47,15 @@ def main() -> None:
             nir = [m.image for m in bag.messages("/camera/nir/image_raw") if isinstance(m, ImageMsg)]
             depth = [m.image for m in bag.messages("/camera/depth/image_raw") if isinstance(m, ImageMsg)]
     nird = VegetationPipeline(VegetationConfig(method="nird"))
+    nird_fresh_plane = VegetationPipeline(VegetationConfig(method="nird", plane_stride=1,
+                                                           plane_tracking=False))
     nir_only = VegetationPipeline(VegetationConfig(method="nir"))
     flat = config.mount.to_mount().base_from_optical
     pf = CascadedParticleFilter(config.particle_filter, nird.grid)
     times: dict[str, list[float]] = {
-        "segmentation_nird": [], "ransac": [], "pf": [], "segmentation_nir_flat": []}
+        "segmentation_nird": [], "ransac": [], "pf": [], "segmentation_nir_flat": [],
+        "segmentation_nird_fresh_plane": []}
+    stages: dict[str, list[float]] = {}
     for image, dep in zip(nir, depth, strict=True):
         t0 = time.perf_counter()
         seg = nird.run(nir=image, depth=dep, camera=camera)
@@ -60,10 +66,17 @@ def main() -> None:
         t3 = time.perf_counter()
         nir_only.run(nir=image, camera=camera, ground_from_optical=flat)
         t4 = time.perf_counter()
-        for key, dt in zip(times, (t1 - t0, t2 - t1, t3 - t2, t4 - t3), strict=True):
+        nird_fresh_plane.run(nir=image, depth=dep, camera=camera)
+        t5 = time.perf_counter()
+        for key, dt in zip(times, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4), strict=True):
             times[key].append(1000 * dt)
+        for name, ms in seg.timings_ms.items():
+            stages.setdefault(name, []).append(ms)
     med = {k: round(statistics.median(v), 1) for k, v in times.items()}
     med["total_nird_ransac_pf"] = round(med["segmentation_nird"] + med["ransac"] + med["pf"], 1)
+    med["total_fresh_plane_ransac_pf"] = round(
+        med["segmentation_nird_fresh_plane"] + med["ransac"] + med["pf"], 1)
+    med["segmentation_nird_stages"] = {k: round(statistics.median(v), 1) for k, v in stages.items()}
     med["paper_total"] = 243.0
     med["goal_total"] = 10.0
     med["frames"] = args.frames
