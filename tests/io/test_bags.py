@@ -560,3 +560,33 @@ def test_depth_metres_from_every_depth_encoding() -> None:
     rgb = ImageMsg(**base, image=np.zeros((2, 2, 3), np.uint8), encoding="rgb8")
     with pytest.raises(BagError, match="/depth: encoding 'rgb8' is no depth image"):
         rgb.depth_metres()
+
+
+def test_markers_and_point_cloud_round_trip(tmp_path):
+    """MarkerArray (lines, an empty frame) and PointCloud2 with a label channel decode to what
+    was written; stamps and frames kept."""
+    from agrivision.io.bags import MARKER_LINE_LIST, Marker, MarkerArrayMsg, PointCloudMsg
+
+    line = Marker("rows", 3, MARKER_LINE_LIST, np.array([[0.0, 0.5, 0.0], [2.0, 0.4, 0.0]]), np.zeros(3),
+                  np.array([0.02, 0.0, 0.0]), np.array([1.0, 0.0, 1.0, 1.0]), "row")
+    points = np.array([[0.1, 0.2, 0.3], [1.0, -2.0, 0.5], [4.0, 5.0, 6.0]], np.float32)
+    labels = np.array([0, 2, 1], np.uint8)
+    with BagWriter(tmp_path / "b", format="mcap") as writer:
+        writer.write_markers("/m", 10, [line], "base_link")
+        writer.write_markers("/m", 20, [], "base_link")
+        writer.write_point_cloud("/map", 30, points, "map", {"label": labels})
+    with BagReader(tmp_path / "b") as reader:
+        first, empty = list(reader.messages("/m"))
+        (cloud,) = list(reader.messages("/map"))
+    assert isinstance(first, MarkerArrayMsg) and (first.timestamp_ns, first.frame_id) == (10, "base_link")
+    (m,) = first.markers
+    assert (m.ns, m.id, m.type, m.text) == ("rows", 3, MARKER_LINE_LIST, "row")
+    np.testing.assert_array_equal(m.points, line.points)
+    np.testing.assert_array_equal(m.rgba, line.rgba)
+    assert empty.timestamp_ns == 20 and empty.markers == ()
+    assert isinstance(cloud, PointCloudMsg) and (cloud.timestamp_ns, cloud.frame_id) == (30, "map")
+    np.testing.assert_array_equal(np.column_stack([cloud.points[k] for k in "xyz"]), points)
+    np.testing.assert_array_equal(cloud.points["label"], labels)
+    with pytest.raises(DataFormatError, match="channel 'label'"):
+        with BagWriter(tmp_path / "c", format="mcap") as writer:
+            writer.write_point_cloud("/map", 30, points, "map", {"label": labels[:2]})
