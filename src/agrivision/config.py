@@ -413,6 +413,14 @@ class ParticleFilterConfig(StageConfig):
                                            description="re-drawn fraction when the ESS is low")
     low_ess_ratio: float = Field(0.1, ge=0.0, le=1.0,
                                  description="ESS below this fraction of the particles is low")
+    proposal_fraction: float = Field(
+        0.5, ge=0.0, le=1.0, description="share of each filter's particles drawn around the frame's RANSAC "
+                                         "line bundle when one is given (ours, method 'pf'; 'pf-paper' gives "
+                                         "none)")
+    proposal_r_std_m: float = Field(0.01, ge=0.0, description="spread of r around a RANSAC proposal (1 sigma)")
+    proposal_theta_std_deg: float = Field(0.5, ge=0.0,
+                                          description="spread of theta around a RANSAC proposal (1 sigma)")
+    proposal_d_std_m: float = Field(0.005, ge=0.0, description="spread of d around a RANSAC proposal (1 sigma)")
     seed: int = Field(0, description="random seed (same seed, same estimates)")
 
     @model_validator(mode="after")

@@ -299,3 +299,46 @@ def test_bad_input() -> None:
         ParticleFilterConfig(eps_max_m=0.5, d_max_m=0.4)
     with pytest.raises(ValidationError):
         ParticleFilterConfig(particles_line=0)
+
+
+#: With each frame's RANSAC bundle as a proposal (method "pf") the filter is within the tolerances
+#: from this update on (the paper's filter alone needs CONVERGE_UPDATES).
+PROPOSAL_CONVERGE_UPDATES = 2
+
+
+@pytest.mark.parametrize(("r0", "theta", "d", "missing"), CASES)
+def test_converges_within_two_updates_with_proposals(r0: float, theta: float, d: float,
+                                                       missing: tuple[int, ...]) -> None:
+    rng = np.random.default_rng(5)
+    pf = CascadedParticleFilter(ParticleFilterConfig(seed=6), GRID)
+    for n in range(PROPOSAL_CONVERGE_UPDATES + 4):
+        # A RANSAC bundle as it comes: a row of the pattern (any k), a little off.
+        k = int(rng.integers(-1, 2))
+        proposal = (r0 + k * d + rng.normal(0, 0.01), theta + rng.normal(0, math.radians(0.3)),
+                    d * (1 + rng.normal(0, 0.01)))
+        e = pf.update(*pattern_grid(r0, theta, d, rng, missing), proposal=proposal)
+        if n >= PROPOSAL_CONVERGE_UPDATES - 1:
+            assert_close(e, r0, theta, d)
+
+
+def test_a_wrong_proposal_does_not_take_over() -> None:
+    """After convergence, proposals at twice the spacing and a row-and-a-half off (a RANSAC
+    bundle on the wrong harmonic) for several frames: the estimate stays on the true pattern."""
+    rng = np.random.default_rng(7)
+    r0, theta, d = 0.12, math.pi / 2, 0.5
+    pf = CascadedParticleFilter(ParticleFilterConfig(seed=8), GRID)
+    for _ in range(CONVERGE_UPDATES):
+        pf.update(*pattern_grid(r0, theta, d, rng, (1,)))
+    for _ in range(5):
+        e = pf.update(*pattern_grid(r0, theta, d, rng, (1,)), proposal=(r0 + 0.75 * d, theta + 0.05, 2 * d))
+        assert_close(e, r0, theta, d)
+
+
+def test_proposal_fraction_zero_is_the_papers_filter() -> None:
+    rng_a, rng_b = np.random.default_rng(9), np.random.default_rng(9)
+    a = CascadedParticleFilter(ParticleFilterConfig(seed=1, proposal_fraction=0.0), GRID)
+    b = CascadedParticleFilter(ParticleFilterConfig(seed=1, proposal_fraction=0.0), GRID)
+    for _ in range(3):
+        ea = a.update(*pattern_grid(0.1, math.pi / 2, 0.5, rng_a))
+        eb = b.update(*pattern_grid(0.1, math.pi / 2, 0.5, rng_b), proposal=(0.3, 1.5, 0.7))
+        assert (ea.r, ea.theta, ea.d) == (eb.r, eb.theta, eb.d)

@@ -17,8 +17,9 @@ def rows_detect(
     bag: Annotated[Path, typer.Argument(help="Bag (or episode folder) with NIR (and depth, or RGB) "
                                         "images and CameraInfo.")],
     out: Annotated[Path, typer.Option("--out", "-o", help="Output folder.")],
-    method: Annotated[str, typer.Option(help="'ransac' (per frame) or 'pf' (cascaded particle "
-                                        "filter over frames, uses odometry).")] = "pf",
+    method: Annotated[str, typer.Option(help="'ransac' (per frame), 'pf' (cascaded particle filter over "
+                                        "frames, uses odometry, seeded by each frame's RANSAC bundle) or "
+                                        "'pf-paper' (the paper's filter alone).")] = "pf",
     input: Annotated[str, typer.Option("--input", help="Segmentation: nird (NIR x height, "
                                        "needs depth), nir, exg (RGB) or ndvi (NIR and the red band "
                                        "of the RGB image).")] = "nird",

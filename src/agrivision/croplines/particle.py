@@ -238,6 +238,7 @@ class CascadedParticleFilter:
         binary_grid: ArrayLike,
         seen_mask: ArrayLike | None = None,
         odometry: ArrayLike | None = None,
+        proposal: tuple[float, float, float] | None = None,
     ) -> PatternEstimate:
         """One filter step on a binary ground grid.
 
@@ -247,12 +248,18 @@ class CascadedParticleFilter:
                 count as neither plant nor soil.
             odometry: ``(dx, dy, dyaw)`` pose of the robot now in its frame at the previous
                 update (m, m, rad); None = no motion.
+            proposal: ``(r, theta, d)`` of a line bundle found in this frame by another method
+                (RANSAC): after the prediction, ``proposal_fraction`` of each filter's particles
+                are drawn around it (a NaN ``d`` proposes the line only). The weights then decide,
+                as for any particle; a wrong proposal costs those particles for one frame.
 
         Returns:
             The estimate of this frame (NaN fields before any plant was seen).
         """
         code = self._code_grid(binary_grid, seen_mask)
         self._predict(odometry)
+        if proposal is not None:
+            self._propose(code, *proposal)
 
         # Filter 1: (r, theta), eq. (1), along the pattern with the current d_hat.
         r, theta = self.line_particles[:, 0], self.line_particles[:, 1]
@@ -384,11 +391,13 @@ class CascadedParticleFilter:
         k = k_lo[:, None] + np.arange(n_lines)[None, :]
         return np.where(k <= k_hi[:, None], r[:, None] + k * d, np.nan)
 
-    def _spacing_weights(self, code: NDArray[np.int64], r_ref: float, theta_ref: float) -> FloatArray:
-        """Filter 2 weights (eq. 2): ``c_p`` of every d hypothesis around the reference line,
-        summed over the windows ``K0 - 2`` and ``K0 + 1`` (module docstring)."""
+    def _spacing_weights(self, code: NDArray[np.int64], r_ref: float, theta_ref: float,
+                         d: FloatArray | None = None) -> FloatArray:
+        """Filter 2 weights (eq. 2): ``c_p`` of every d hypothesis (default: the particles)
+        around the reference line, summed over the windows ``K0 - 2`` and ``K0 + 1`` (module
+        docstring)."""
         cfg = self.config
-        d = self.spacing_particles
+        d = self.spacing_particles if d is None else d
         r_centre = self._centred_offset(code, r_ref, theta_ref)
         k0 = self._spacing_half_lines(r_centre, theta_ref)
         inner, outer = max(1, k0 - 2), k0 + 1
@@ -490,6 +499,37 @@ class CascadedParticleFilter:
         cfg = self.config
         # Open at eps_max: d > eps_max strictly (uniform on (eps_max, d_max]).
         return cfg.d_max_m - self._rng.uniform(0.0, 1.0, n) * (cfg.d_max_m - cfg.eps_max_m)
+
+    def _propose(self, code: NDArray[np.int64], r: float, theta: float, d: float) -> None:
+        """Draw ``proposal_fraction`` of the particles around a proposed bundle (:meth:`update`),
+        each filter only where the proposal scores at least as well as its own (predicted)
+        estimate: a tracked pattern is not pulled away by a worse RANSAC bundle."""
+        cfg = self.config
+        if not (math.isfinite(r) and math.isfinite(theta)) or cfg.proposal_fraction <= 0:
+            return
+        tracked = math.isfinite(self._r_hat) and math.isfinite(self._theta_hat)
+        line_wins = True
+        if tracked:
+            w = self._line_weights(code, np.array([r, self._r_hat]), np.array([theta, self._theta_hat]))
+            line_wins = bool(w[0] >= w[1])
+        n = int(round(cfg.proposal_fraction * len(self.line_particles)))
+        if n and line_wins:
+            lines_r = r + self._rng.normal(0.0, cfg.proposal_r_std_m, n)
+            lines_theta = theta + self._rng.normal(0.0, math.radians(cfg.proposal_theta_std_deg), n)
+            lines_r, lines_theta = wrap_lines(lines_r, lines_theta)
+            idx = self._rng.choice(len(self.line_particles), n, replace=False)
+            lines_theta = _reflect(lines_theta, _THETA_MIN, _THETA_MAX)
+            self.line_particles[idx] = np.stack([lines_r, lines_theta], axis=1)
+        m = int(round(cfg.proposal_fraction * len(self.spacing_particles)))
+        if not (m and math.isfinite(d) and cfg.eps_max_m < d <= cfg.d_max_m):
+            return
+        if tracked and math.isfinite(self._d_hat):
+            w2 = self._spacing_weights(code, self._r_hat, self._theta_hat, np.array([d, self._d_hat]))
+            if w2[0] < w2[1]:
+                return
+        idx = self._rng.choice(len(self.spacing_particles), m, replace=False)
+        self.spacing_particles[idx] = _reflect(d + self._rng.normal(0.0, cfg.proposal_d_std_m, m),
+                                               cfg.eps_max_m, cfg.d_max_m)
 
     def _reseed_count(self, n: int, ess_ratio: float) -> int:
         cfg = self.config

@@ -31,8 +31,10 @@ from agrivision.geometry import SE3
 from agrivision.geometry.camera import PinholeCamera
 from agrivision.sources.frames import Frame, FrameSource, SkippedFrame, frame_source
 
-LineMethod = Literal["ransac", "pf"]
-LINE_METHODS: tuple[str, ...] = ("ransac", "pf")
+#: ``ransac``: line bundles per frame (Sec. 2.2); ``pf``: the cascaded particle filter with each
+#: frame's RANSAC bundle as a proposal (ours); ``pf-paper``: the paper's filter alone (Sec. 2.3).
+LineMethod = Literal["ransac", "pf", "pf-paper"]
+LINE_METHODS: tuple[str, ...] = ("ransac", "pf", "pf-paper")
 #: Image roles each vegetation method reads (NDVI takes the red band from the RGB image).
 METHOD_ROLES: dict[str, tuple[str, ...]] = {"nird": ("nir", "depth"), "nir": ("nir",), "exg": ("rgb",),
                                             "ndvi": ("nir", "rgb")}
@@ -92,7 +94,8 @@ class CropLineRunner:
 
     def __post_init__(self) -> None:
         if not self.methods or any(m not in LINE_METHODS for m in self.methods):
-            raise ConfigError(f"method: expected 'ransac' or 'pf', got {', '.join(self.methods) or 'none'}")
+            raise ConfigError(f"method: expected one of {', '.join(LINE_METHODS)}, got "
+                              f"{', '.join(self.methods) or 'none'}")
 
     @property
     def uses_depth(self) -> bool:
@@ -112,13 +115,15 @@ class CropLineRunner:
         primary = self.roles[0]
         return frame_source(path, self.roles, self.config.topics, self.config.sync,
                             cameras={primary: camera} if camera is not None else None,
-                            camera_info_roles=(primary,), odometry="pf" in self.methods)
+                            camera_info_roles=(primary,),
+                            odometry=any(m.startswith("pf") for m in self.methods))
 
     def run(self, frames: Iterable[Frame]) -> Iterator[FrameLines]:
         """Crop lines per usable frame; unusable frames go to :attr:`skipped`."""
         self.skipped = []
         vegetation = VegetationPipeline(self.config.vegetation)
-        pf = CascadedParticleFilter(self.config.particle_filter, vegetation.grid)
+        filters = {m: CascadedParticleFilter(self.config.particle_filter, vegetation.grid)
+                   for m in self.methods if m.startswith("pf")}
         carried: SE3 | None = None  # odometry since the last frame the filter saw
         for frame in frames:
             if frame.motion is not None:
@@ -133,21 +138,30 @@ class CropLineRunner:
                                                           carried.rpy[2]])
             carried = None
             lines: dict[str, LineEstimate] = {}
+            # The frame's RANSAC bundle (and its ms), shared by 'ransac' and the proposal of 'pf'.
+            pattern, ransac_ms = (self._ransac(seg.points, frame.index)
+                                  if {"ransac", "pf"} & set(self.methods) else (None, 0.0))
             for method in self.methods:
-                t0 = time.perf_counter()
                 if method == "ransac":
-                    pattern = detect_rows_ransac(seg.points, self.config.ransac,
-                                                 rng=self.config.vegetation.seed + frame.index)
-                    ms = 1000 * (time.perf_counter() - t0)
-                    lines[method] = LineEstimate.none(ms) if pattern is None else LineEstimate(
+                    lines[method] = LineEstimate.none(ransac_ms) if pattern is None else LineEstimate(
                         pattern.r, pattern.theta, pattern.d, pattern.heading_deviation_rad,
-                        pattern.lateral_offset_m, True, ms)
-                else:
-                    est = pf.update(seg.binary, seg.seen, step)
-                    lines[method] = LineEstimate(est.r, est.theta, est.d, est.heading_deviation_rad,
-                                                 est.lateral_offset_m, est.valid and not est.coasted,
-                                                 1000 * (time.perf_counter() - t0))
+                        pattern.lateral_offset_m, True, ransac_ms)
+                    continue
+                proposal = None
+                if method == "pf" and pattern is not None:
+                    proposal = (pattern.r, pattern.theta, pattern.d)
+                t0 = time.perf_counter()
+                est = filters[method].update(seg.binary, seg.seen, step, proposal)
+                lines[method] = LineEstimate(est.r, est.theta, est.d, est.heading_deviation_rad,
+                                             est.lateral_offset_m, est.valid and not est.coasted,
+                                             (ransac_ms if method == "pf" else 0.0)
+                                             + 1000 * (time.perf_counter() - t0))
             yield FrameLines(frame.index, frame.stamp_ns, frame.name, lines, seg, step)
+
+    def _ransac(self, points: NDArray[np.float64], index: int) -> tuple[Any, float]:
+        t0 = time.perf_counter()
+        found = detect_rows_ransac(points, self.config.ransac, rng=self.config.vegetation.seed + index)
+        return found, 1000 * (time.perf_counter() - t0)
 
     def _inputs(self, frame: Frame) -> dict[str, Any]:
         primary = self.roles[0]

@@ -26,7 +26,7 @@ from agrivision.config import (
     RansacConfig,
     VegetationConfig,
 )
-from agrivision.croplines.runner import CropLineRunner
+from agrivision.croplines.runner import LINE_METHODS, CropLineRunner
 from agrivision.errors import ConfigError
 from agrivision.evaluation.detection import D_TOL_FRACTION, R_TOL_M, THETA_TOL_DEG, detection_rates, line_hits
 from agrivision.experiments.common import check_output, simulate, write_results
@@ -75,7 +75,7 @@ def run(out: str | Path, quick: bool = False, seed: int = 0, crops: tuple[str, .
     ransac_config = RansacConfig()  # merge_r_tol_m: the particle filter's eps_max_m (config.py)
     rates: dict[str, Any] = {}
     rates_nir: dict[str, Any] = {}
-    timings: dict[str, list[float]] = {"segmentation": [], "ransac": [], "pf": []}
+    timings: dict[str, list[float]] = {"segmentation": [], **{m: [] for m in LINE_METHODS}}
     for crop in crops:
         folder = simulate(out, crop, EpisodeSpec(preset=crop, frames=frames, seed=seed), config)
         d_true = get_preset(crop).field.lane_spacing_m
@@ -86,14 +86,14 @@ def run(out: str | Path, quick: bool = False, seed: int = 0, crops: tuple[str, .
             cfg = config.model_copy(update={"vegetation": VegetationConfig(method=method, seed=seed,
                                                                            ground="depth"),
                                             "ransac": ransac_config, "particle_filter": pf_config})
-            runner = CropLineRunner(cfg, methods=("ransac", "pf"))
-            hits: dict[str, list[dict[str, bool]]] = {"ransac": [], "pf": []}
+            runner = CropLineRunner(cfg, methods=LINE_METHODS)
+            hits: dict[str, list[dict[str, bool]]] = {m: [] for m in LINE_METHODS}
             source = runner.source(folder, camera)
             for result in runner.run(source):
                 if method == "nird":
                     timings["segmentation"].append(result.segmentation.timings_ms["total"])
-                    timings["ransac"].append(result.lines["ransac"].ms)
-                    timings["pf"].append(result.lines["pf"].ms)
+                    for m in LINE_METHODS:
+                        timings[m].append(result.lines[m].ms)
                 truth = (float(r_true[result.index]), float(theta_true[result.index]), d_true)
                 for name, est in result.lines.items():
                     hits[name].append(line_hits(est.r, est.theta, est.d, *truth))
@@ -104,7 +104,8 @@ def run(out: str | Path, quick: bool = False, seed: int = 0, crops: tuple[str, .
             target = rates if method == "nird" else rates_nir
             target[crop] = {name: detection_rates(h) for name, h in hits.items()}
             yield (f"{crop} {method}: RANSAC all {target[crop]['ransac']['all']:.0f} %, "
-                   f"PF all {target[crop]['pf']['all']:.0f} % over {frames} frames")
+                   f"PF all {target[crop]['pf']['all']:.0f} % (the paper's PF "
+                   f"{target[crop]['pf-paper']['all']:.0f} %) over {frames} frames")
     metrics = {
         "detection_rate": rates, "detection_rate_nir": rates_nir,
         "timing_ms": {k: statistics.median(v) for k, v in timings.items()},
