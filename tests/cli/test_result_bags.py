@@ -128,3 +128,32 @@ def _tiny_camera(folder: Path) -> Path:
     path = folder / "tiny.yaml"
     path.write_text("camera: {width_px: 64, height_px: 48}\n")
     return path
+
+
+def test_guide_results_bag_round_trip(labelled: tuple[Path, Path, Path], tmp_path: Path) -> None:
+    """guide on the label masks: the masks and a row pose per mask, pose = guidance.csv."""
+    import yaml
+    from drive_helpers import CAM
+
+    _, labels, _ = labelled
+    camera = tmp_path / "camera.yaml"
+    camera.write_text(yaml.safe_dump(CAM.to_camera_info_dict()))
+    out, results = tmp_path / "guidance", tmp_path / "results"
+    result = runner.invoke(app, ["guide", str(labels / "masks"), "--camera", str(camera), "-o", str(out),
+                                 "--out-bag", str(results)])
+    assert result.exit_code == 0, result.output
+    topics = _read(results)
+    mask_topic = AgrivisionConfig().topics.mask
+    assert set(topics) == {mask_topic, "/agrivision/guide/row_pose"}
+    with (out / "guidance.csv").open() as fh:
+        table = list(csv.DictReader(fh))
+    assert len(table) == len(topics[mask_topic]) == len(topics["/agrivision/guide/row_pose"]) == FRAMES
+    assert any(row["ok"] == "1" for row in table)
+    for row, mask, pose in zip(table, topics[mask_topic], topics["/agrivision/guide/row_pose"], strict=True):
+        assert mask.timestamp_ns == pose.timestamp_ns
+        np.testing.assert_array_equal(mask.image, read_mask_png(labels / "masks" / f"{row['frame']}.png"))
+        if row["ok"] == "1":
+            assert pose.position[1] == pytest.approx(float(row["lateral_offset_m"]), abs=1e-6)
+            assert _yaw(pose) == pytest.approx(float(row["heading_deviation_rad"]), abs=1e-7)
+        else:
+            assert math.isnan(pose.position[1])
