@@ -28,8 +28,10 @@ def test_train_segment_export_round_trip(tmp_path):
                                  "--output-size", "32", "48", "--optimizer", "adam"])
     assert result.exit_code == 0, result.output
     assert (run / "best.pt").is_file() and "epoch 2" in result.stdout
-    result = runner.invoke(app, ["segment", str(run / "best.pt"), str(images), "-o", str(tmp_path / "t")])
+    result = runner.invoke(app, ["segment", str(run / "best.pt"), str(images), "-o", str(tmp_path / "t"),
+                                 "--out-bag", str(tmp_path / "results")])
     assert result.exit_code == 0, result.output
+    _check_segment_bag(tmp_path / "results", images, tmp_path / "t")
     result = runner.invoke(app, ["export-onnx", str(run / "best.pt"), "-o", str(tmp_path / "m.onnx")])
     assert result.exit_code == 0, result.output
     result = runner.invoke(app, ["segment", str(tmp_path / "m.onnx"), str(images), "-o", str(tmp_path / "o"),
@@ -42,6 +44,24 @@ def test_train_segment_export_round_trip(tmp_path):
     bad = runner.invoke(app, ["segment", str(run / "best.pt"), str(images), "-o", str(tmp_path / "x"),
                               "--backend", "tensorrt"])
     assert bad.exit_code == 2 and "--backend" in bad.stderr
+
+
+def _check_segment_bag(bag, images, masks):
+    """The input images and the predicted masks, one of each per image, stamped alike."""
+    from agrivision.config import TopicsConfig
+    from agrivision.io.bags import BagReader
+    from agrivision.io.masks import read_image
+
+    topic = TopicsConfig().rgb
+    with BagReader(bag) as reader:
+        assert set(reader.topic_names) == {topic, "/agrivision/segment/mask"}
+        inputs = list(reader.messages(topic))
+        predicted = list(reader.messages("/agrivision/segment/mask"))
+    assert len(inputs) == len(predicted) == 6
+    assert [m.timestamp_ns for m in inputs] == [m.timestamp_ns for m in predicted]
+    for k, (image, mask) in enumerate(zip(inputs, predicted, strict=True)):
+        np.testing.assert_array_equal(image.image, read_image(images / f"{k:03d}.png"))
+        np.testing.assert_array_equal(mask.image, read_mask_png(masks / f"{k:03d}.png"))
 
 
 def _write_frames(images, masks, n=6, size=(32, 48)):
