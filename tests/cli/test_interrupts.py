@@ -31,8 +31,11 @@ TIMEOUT_S = 120
 def _interrupt_when(args: list[str], ready: Callable[[], bool]) -> subprocess.CompletedProcess[str]:
     """Run ``agrivision ARGS``, send SIGINT once ``ready()`` holds, wait for the exit."""
     assert AGRIVISION is not None
+    # The default SIGINT handling in the child even where pytest runs as a background job (a
+    # non-interactive shell starts those with SIGINT ignored, and children inherit that).
     proc = subprocess.Popen([AGRIVISION, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "COLUMNS": "120"})
+                            env={**os.environ, "COLUMNS": "120"},
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + TIMEOUT_S
     while not ready():
         if proc.poll() is not None:
