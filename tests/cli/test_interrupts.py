@@ -74,7 +74,9 @@ def test_interrupted_label_keeps_finished_masks(tmp_path: Path) -> None:
     args = ["label", str(bag), "--rowmap", str(rowmap), "-o", str(out)]
     result = _interrupt_when(args, lambda: (out / "masks" / "000030.png").is_file())
     _assert_interrupted(result, out)
-    done = sorted((out / "masks").glob("*.png"))
+    # The masks the run finished (pathlib's glob also lists the dot-named temporary file of a
+    # write that the signal may have cut between its creation and its cleanup).
+    done = sorted(p for p in (out / "masks").glob("*.png") if not p.name.startswith("."))
     assert 30 <= len(done) < frames
     for mask in done:  # every finished mask reads back (written atomically)
         assert read_mask_png(mask).shape == (60, 80)
