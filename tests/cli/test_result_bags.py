@@ -97,12 +97,15 @@ def test_line_markers_decode_to_the_rows(tmp_path: Path) -> None:
     with (out / "rows.csv").open() as fh:
         table = list(csv.DictReader(fh))
     assert len(nir) == len(table) == 4
-    for row, image, lines, pose in zip(table, nir, topics["/agrivision/rows/crop_lines"],
-                                       topics["/agrivision/rows/row_pose"], strict=True):
-        assert image.timestamp_ns == lines.timestamp_ns == pose.timestamp_ns == int(row["stamp_ns"])
+    poses = {p.timestamp_ns: p for p in topics["/agrivision/rows/row_pose"]}
+    assert len(poses) == sum(row["found"] == "1" for row in table) > 0  # a pose per frame with rows
+    for row, image, lines in zip(table, nir, topics["/agrivision/rows/crop_lines"], strict=True):
+        assert image.timestamp_ns == lines.timestamp_ns == int(row["stamp_ns"])
         assert isinstance(lines, MarkerArrayMsg)
         if row["found"] != "1":
+            assert lines.markers == ()  # DELETEALL: nothing to show
             continue
+        pose = poses[int(row["stamp_ns"])]
         (marker,) = lines.markers
         assert marker.type == MARKER_LINE_LIST and lines.frame_id == "base_link"
         r, theta, d = float(row["r_m"]), float(row["theta_rad"]), float(row["d_m"])
@@ -147,13 +150,14 @@ def test_guide_results_bag_round_trip(labelled: tuple[Path, Path, Path], tmp_pat
     assert set(topics) == {mask_topic, "/agrivision/guide/row_pose"}
     with (out / "guidance.csv").open() as fh:
         table = list(csv.DictReader(fh))
-    assert len(table) == len(topics[mask_topic]) == len(topics["/agrivision/guide/row_pose"]) == FRAMES
-    assert any(row["ok"] == "1" for row in table)
-    for row, mask, pose in zip(table, topics[mask_topic], topics["/agrivision/guide/row_pose"], strict=True):
-        assert mask.timestamp_ns == pose.timestamp_ns
+    assert len(table) == len(topics[mask_topic]) == FRAMES
+    for row, mask in zip(table, topics[mask_topic], strict=True):
         np.testing.assert_array_equal(mask.image, read_mask_png(labels / "masks" / f"{row['frame']}.png"))
-        if row["ok"] == "1":
-            assert pose.position[1] == pytest.approx(float(row["lateral_offset_m"]), abs=1e-6)
-            assert _yaw(pose) == pytest.approx(float(row["heading_deviation_rad"]), abs=1e-7)
-        else:
-            assert math.isnan(pose.position[1])
+    # A pose for every mask with an estimate (a non-finite pose would be refused by readers).
+    posed = [row for row in table if row["ok"] == "1"]
+    poses = topics["/agrivision/guide/row_pose"]
+    assert posed and len(poses) == len(posed)
+    for row, pose in zip(posed, poses, strict=True):
+        assert pose.timestamp_ns == int(row["stamp_ns"])
+        assert pose.position[1] == pytest.approx(float(row["lateral_offset_m"]), abs=1e-6)
+        assert _yaw(pose) == pytest.approx(float(row["heading_deviation_rad"]), abs=1e-7)

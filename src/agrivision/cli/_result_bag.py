@@ -39,8 +39,8 @@ class ResultBag:
     """The ``--out-bag`` of one command (a no-op when ``path`` is None).
 
     Use :meth:`frames` around the frame source so each input image is kept until its result is
-    written (:meth:`input_image`), then the ``write_*`` methods. Written atomically: the bag
-    appears at ``path`` when the command finishes, and not at all when it fails.
+    written (:meth:`input`), then :meth:`mask`, :meth:`row_pose`, :meth:`markers`. Written
+    atomically: the bag appears at ``path`` when the command finishes, not at all when it fails.
 
     Args:
         path: the bag folder to create (must not exist), or None.
@@ -68,7 +68,7 @@ class ResultBag:
             self._writer.__exit__(exc_type, exc, tb)
 
     def frames(self, source: Iterable[Frame]) -> Iterator[Frame]:
-        """``source``'s frames, each kept until :meth:`input_image` takes its image."""
+        """``source``'s frames, each kept until :meth:`input` takes its image."""
         for frame in source:
             if self._writer is not None:
                 self._frames[frame.index] = frame
@@ -95,11 +95,12 @@ class ResultBag:
     def row_pose(self, command: str, stamp_ns: int, heading_deviation_rad: float,
                  lateral_offset_m: float) -> None:
         """Heading deviation and lateral offset as a ``geometry_msgs/PoseStamped``: base_link
-        in the row line's frame (y = lateral offset, yaw = heading deviation; NaN where the
-        frame had no estimate)."""
-        if self._writer is None:
+        in the row line's frame (y = lateral offset, yaw = heading deviation). A frame without
+        an estimate (NaN) gets no pose: readers and viewers refuse non-finite poses."""
+        finite = math.isfinite(heading_deviation_rad) and math.isfinite(lateral_offset_m)
+        if self._writer is None or not finite:
             return
-        half = heading_deviation_rad / 2 if math.isfinite(heading_deviation_rad) else math.nan
+        half = heading_deviation_rad / 2
         self._writer.write_pose(topic(command, "row_pose"), stamp_ns, (0.0, lateral_offset_m, 0.0),
                                 (0.0, 0.0, math.sin(half), math.cos(half)), frame_id=ROW_FRAME)
 

@@ -73,7 +73,8 @@ def rows_detect(
             results.markers("rows", "crop_lines", rows.stamp_ns,
                             line_markers(row_segments(rows.segmentation.grid, line.r, line.theta, line.d)),
                             BASE_FRAME)
-            results.row_pose("rows", rows.stamp_ns, line.heading_deviation_rad, line.lateral_offset_m)
+            if line.found:
+                results.row_pose("rows", rows.stamp_ns, line.heading_deviation_rad, line.lateral_offset_m)
             advance()
         skipped = record_skips(writer, source.skipped, runner.skipped, dropped=source.dropped)
         if not writer.results:

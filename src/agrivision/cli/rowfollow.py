@@ -148,8 +148,8 @@ def guide(
                                "n_points": est.n_points, "inlier_ratio": f"{est.inlier_ratio:.4f}",
                                "reason": est.reason})
             results.input(g.index, g.stamp_ns)
-            results.row_pose("guide", g.stamp_ns, est.heading_deviation_rad if est.ok else float("nan"),
-                             est.lateral_offset_m if est.ok else float("nan"))
+            if est.ok:
+                results.row_pose("guide", g.stamp_ns, est.heading_deviation_rad, est.lateral_offset_m)
             advance()
         skipped = record_skips(writer, frames.skipped, runner.skipped, dropped=frames.dropped)
         if not writer.results:
