@@ -458,6 +458,9 @@ class TrainConfig(StageConfig):
                                                " (our choice)")
     seed: int = Field(0, description="seed for init, shuffling and augmentation")
     pretrained: bool = Field(False, description="ImageNet backbone weights (needs a download)")
+    class_names: tuple[str, ...] | None = Field(
+        None, description="name of each class id (length num_classes); None: the crop-row classes "
+                          "(background, crop, lane)")
     image_size: tuple[int, int] | None = Field(
         None, description="(H, W) of the camera images trained on (they are resized to input_size); "
                           "segmenting other sizes is refused unless asked to resample. None: any")
@@ -475,6 +478,13 @@ class TrainConfig(StageConfig):
         if value is not None and min(value) < 1:
             raise ValueError(f"expected (H, W) >= 1, got {value}")
         return value
+
+    @model_validator(mode="after")
+    def _one_name_per_class(self) -> TrainConfig:
+        if self.class_names is not None and len(self.class_names) != self.num_classes:
+            raise ValueError(f"class_names: expected {self.num_classes} names (num_classes), "
+                             f"got {len(self.class_names)}")
+        return self
 
     @property
     def learning_rate(self) -> float:
@@ -698,8 +708,48 @@ class OdometryConfig(StageConfig):
         0.25, ge=0.0, le=1.0, description="a smaller share of the matches as inliers: lost (chosen on the "
                                           "slambook pairs: the wrong pose had 13 %, the right ones >= 50 %)")
     max_depth_m: float = Field(10.0, gt=0.0, description="features with farther depth are not used (m)")
+    depth_window_px: int = Field(1, ge=1, description="keypoints whose depth varies by more than "
+                                                      "max_depth_step in this square window are not used "
+                                                      "(1 = no check)")
+    max_depth_step: float = Field(0.05, gt=0.0, description="largest depth range in that window, as a share "
+                                                            "of the nearest depth")
     refine: bool = Field(False, description="refine with Open3D's dense RGB-D odometry")
     seed: int = Field(0, ge=0, description="seed of OpenCV's RANSAC")
+
+
+class SlamConfig(StageConfig):
+    """RGB-D SLAM with a pose graph (:class:`agrivision.mapping.slam.RgbdSlam`; seed 2 uses
+    RTAB-Map and gives no parameters: ours). Features and RANSAC come from ``odometry``."""
+
+    keyframe_every: int = Field(5, ge=1, description="a new keyframe at least every this many frames")
+    keyframe_distance_m: float = Field(0.1, gt=0.0, description="or once the camera moved this far from "
+                                                                 "its keyframe (m)")
+    keyframe_angle_deg: float = Field(10.0, gt=0.0, description="or turned this far from it (deg)")
+    keyframe_min_inliers: int = Field(
+        60, ge=0, description="or when fewer PnP inliers than this tie the frame to its keyframe")
+    loop_radius_m: float = Field(0.5, ge=0.0, description="loop-closure candidates: earlier keyframes "
+                                                          "within this distance of the estimate (m)")
+    loop_max_angle_deg: float = Field(30.0, gt=0.0, description="and whose view direction differs by "
+                                                                "at most this (deg)")
+    loop_min_gap: int = Field(10, ge=1, description="and at least this many keyframes back")
+    loop_max_candidates: int = Field(3, ge=0, description="nearest candidates verified per keyframe "
+                                                          "(0 = no loop closure)")
+    loop_min_inliers: int = Field(60, ge=4, description="PnP inliers a loop closure needs (stricter than "
+                                                        "odometry's min_inliers)")
+    information_scale: float = Field(
+        1.0, gt=0.0, description="factor on the edges' information matrices ([-p_x | I]^T [-p_x | I] summed "
+                                 "over the inliers' 3-D points, Open3D's convention)")
+    lost_information: float = Field(
+        1.0, gt=0.0, description="information (identity times this) of an edge from the motion hint or "
+                                 "the constant-velocity guess when visual odometry is lost")
+    max_correspondence_m: float = Field(
+        0.05, gt=0.0, description="Open3D global optimisation max_correspondence_distance (m): scales "
+                                  "the line process that down-weights bad loop closures")
+    edge_prune_threshold: float = Field(0.25, ge=0.0, le=1.0,
+                                        description="loop closures with a lower line-process weight are pruned")
+    preference_loop_closure: float = Field(1.0, ge=0.0, description="weight of loop closures against odometry")
+    use_dense_refine: bool = Field(False, description="refine each frame-to-keyframe motion with Open3D's "
+                                                      "dense RGB-D odometry (keeps the keyframe's images)")
 
 
 #: Greenhouse object classes of seed 2 (SegNet's outputs reduced to these three, Sec. IV-C).
@@ -725,6 +775,24 @@ class SemanticMapConfig(StageConfig):
     floor_clearance_m: float = Field(
         0.0, ge=0.0, description="the cuboid starts this high above the base (0 = paper: the floor "
                                  "voxels count as traversed)")
+    label_names: tuple[str, ...] = Field(
+        ("background", *GREENHOUSE_CLASSES), min_length=1,
+        description="name of each label id of the masks / segmenter outputs (id = index); labels whose "
+                    "name is not one of `classes` do not enter the map")
+    pixel_stride: int = Field(2, ge=1, description="every this many pixels (in u and v) enter the map "
+                                                   "(per-frame down-sampling)")
+    min_depth_m: float = Field(0.3, ge=0.0, description="nearer depth is ignored (m)")
+    max_depth_m: float = Field(4.5, gt=0.0, description="farther depth is ignored (m; Kinect v2: 4.5)")
+    soft_labels: bool = Field(False, description="sum the segmenter's per-class probabilities into the "
+                                                 "voxels (the paper's Sec. VI remedy) instead of counting "
+                                                 "its argmax labels")
+    base_frame: str = Field("base_link", description="frame of the robot poses (TF and trajectories)")
+    camera_frame: str = Field("camera_color_optical_frame",
+                              description="optical frame of the colour camera: its mount on the base is "
+                                          "read from the bag's /tf_static, else camera_mount is used")
+    camera_mount: MountConfig | None = Field(
+        None, description="camera on the base when the bag has no static TF (None there: the poses "
+                          "are the camera's own, as TUM / 7-Scenes give them)")
 
     @model_validator(mode="after")
     def _one_likelihood_per_class(self) -> SemanticMapConfig:
@@ -735,6 +803,48 @@ class SemanticMapConfig(StageConfig):
             raise ValueError("traversable_likelihood: expected probabilities in (0, 1]")
         if min(self.robot_size_m) <= 0:
             raise ValueError(f"robot_size_m: expected positive sizes, got {self.robot_size_m}")
+        return self
+
+
+class CostMapConfig(StageConfig):
+    """2-D traversability cost map from the semantic voxel map, and the planner on it
+    (:mod:`agrivision.mapping.costmap`, :mod:`agrivision.mapping.planning`).
+
+    Seed 2 builds its map for path planning through plant-covered aisles but gives no cost map:
+    every value here is ours. Class roles are class names of ``semantic_map.classes``: in the
+    robot's height band a voxel is lethal unless a plant class is its most probable class
+    (then it costs ``plant_min_cost + (1 - plant_min_cost) (1 - P(plant))``); a floor-class
+    voxel below ``clearance_m`` marks its column as free floor.
+    """
+
+    resolution_m: float = Field(0.2, gt=0.0, description="cell edge (m); the voxel size of semantic_map "
+                                                         "(0.2 m), so that a voxel column is one cell")
+    lethal_classes: tuple[str, ...] = Field(("building",), description="structure: lethal in the "
+                                                                       "height band")
+    floor_classes: tuple[str, ...] = Field(("pavement",), description="floor: free below clearance_m")
+    plant_classes: tuple[str, ...] = Field(("tree",), description="vegetation the robot may push "
+                                                                  "through: costed, not lethal")
+    plant_min_cost: float = Field(0.1, gt=0.0, lt=1.0,
+                                  description="cost of a plant cell with P(plant) = 1 (costs are in (0, 1))")
+    plant_cost_weight: float = Field(4.0, ge=0.0, description="planner cell cost = 1 + weight * cost "
+                                                              "(1 = free floor)")
+    clearance_m: float = Field(0.2, ge=0.0, description="voxel centres lower than this above the floor "
+                                                        "are floor bumps, not obstacles (one voxel)")
+    robot_height_m: float = Field(0.8, gt=0.0, description="voxel centres higher than this above the floor "
+                                                           "are overhead (semantic_map.robot_size_m)")
+    unknown_is_lethal: bool = Field(True, description="the planner never enters unobserved cells "
+                                                      "(False: it treats them as free floor)")
+    inflation_m: float = Field(0.25, ge=0.0, description="lethal cells grow by this radius, centre to "
+                                                         "centre (half the robot width, 0.5 m)")
+
+    @model_validator(mode="after")
+    def _disjoint_roles(self) -> CostMapConfig:
+        roles = (*self.lethal_classes, *self.floor_classes, *self.plant_classes)
+        if len(set(roles)) != len(roles):
+            raise ValueError(f"lethal_classes, floor_classes, plant_classes: a class has two roles {roles}")
+        if self.clearance_m >= self.robot_height_m:
+            raise ValueError(f"clearance_m {self.clearance_m}: expected below robot_height_m "
+                             f"{self.robot_height_m}")
         return self
 
 
@@ -759,7 +869,9 @@ class AgrivisionConfig(StageConfig):
     stalk_segmenter: StalkSegmenterConfig = StalkSegmenterConfig()
     stalk_count: StalkCountConfig = StalkCountConfig()
     semantic_map: SemanticMapConfig = SemanticMapConfig()
+    cost_map: CostMapConfig = CostMapConfig()
     odometry: OdometryConfig = OdometryConfig()
+    slam: SlamConfig = SlamConfig()
 
 
 def load_config(path: str | os.PathLike[str] | None = None,

@@ -39,3 +39,7 @@ class GeometryError(AgrivisionError):
 
 class SyncError(AgrivisionError):
     """Timestamps cannot be associated (e.g. a query lies too far outside the data)."""
+
+
+class PlanningError(AgrivisionError):
+    """No path can be planned: start or goal outside the map or blocked, or no path exists."""

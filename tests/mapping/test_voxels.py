@@ -19,14 +19,15 @@ def test_eq1_known_values():
     pts = np.array([[0.01, 0.01, 0.01], [0.19, 0.1, 0.1], [0.1, 0.19, 0.05], [0.1, 0.1, 0.1],
                     [-0.01, 0.1, 0.1], [-0.19, 0.0, 0.0], [np.nan, 0.0, 0.0]])
     m.integrate(pts, labels=np.array([1, 1, 1, 0, 2, 2, 1]))
-    assert m.keys.tolist() == [[-1, 0, 0], [0, 0, 0]]
-    np.testing.assert_array_equal(m.counts, [[0, 0, 2], [1, 3, 0]])
-    np.testing.assert_allclose(m.probabilities(), [[0, 0, 1], [0.25, 0.75, 0]])
+    rows = m.index_of([[-1, 0, 0], [0, 0, 0]])  # rows are in insertion order, not sorted
+    assert sorted(rows.tolist()) == [0, 1] and len(m) == 2
+    np.testing.assert_array_equal(m.counts[rows], [[0, 0, 2], [1, 3, 0]])
+    np.testing.assert_allclose(m.probabilities()[rows], [[0, 0, 1], [0.25, 0.75, 0]])
     # One pseudo-count per class keeps every class possible: (1 + 1, 3 + 1, 0 + 1) / 7.
-    np.testing.assert_allclose(m.probabilities(prior_count=1.0)[1], [2 / 7, 4 / 7, 1 / 7])
+    np.testing.assert_allclose(m.probabilities(prior_count=1.0)[rows[1]], [2 / 7, 4 / 7, 1 / 7])
     # Later frames add to the same histograms; soft labels add their probabilities.
     m.integrate(np.array([[0.1, 0.1, 0.1]]), probabilities=np.array([[0.2, 0.5, 0.3]]))
-    np.testing.assert_allclose(m.counts[1], [1.2, 3.5, 0.3])
+    np.testing.assert_allclose(m.counts[rows[1]], [1.2, 3.5, 0.3])
     assert len(m) == 2
 
 

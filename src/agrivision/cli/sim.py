@@ -127,3 +127,44 @@ def sim_stalks(
         summary = simulate_stalk_field(spec, out, seed=seed, overwrite=overwrite, progress=ticker.set)
     say(quiet, f"wrote {summary.frames} stereo pairs of {summary.ranges} ranges ({summary.stalks} stalks, "
                f"{summary.tillers} tillers, {summary.render_s_per_pair:.2f} s per pair) to {out}")
+
+
+@sim_app.command("greenhouse")
+def sim_greenhouse(
+    out: Annotated[Path, typer.Argument(help="Episode folder to write.")],
+    seed: Annotated[int, typer.Option(help="Random seed (>= 0): same seed, same files.")] = 0,
+    aisles: Annotated[int, typer.Option(help="Parallel aisles (an even number returns along the near "
+                                        "headland).")] = 2,
+    length: Annotated[float, typer.Option(help="Aisle length (m).")] = 12.0,
+    curtains: Annotated[int, typer.Option(help="Stretches per aisle where hanging plants close the path.")] = 2,
+    width: Annotated[int, typer.Option(help="Image width (px; Kinect v2 depth: 512).")] = 512,
+    height: Annotated[int, typer.Option(help="Image height (px; Kinect v2 depth: 424).")] = 424,
+    training_images: Annotated[bool, typer.Option(help="Also write images/ (with ground_truth/class: a "
+                                                  "training set for `agrivision train`).")] = False,
+    overwrite: Annotated[bool, typer.Option(help="Replace a non-empty output folder.")] = False,
+    quiet: QuietOption = False,
+) -> None:
+    """Simulate a greenhouse drive (Matsuzaki et al. 2018): a robot with a Kinect v2-like RGB-D
+    camera drives a loop through parallel aisles with plants hanging into them and back to its
+    start; writes rosbag2 (colour, 16-bit depth, camera_info, drifting wheel odometry, static TF)
+    with the true trajectory, class masks and the class of every 0.2 m voxel beside it.
+
+    Examples:
+        agrivision sim greenhouse runs/greenhouse --seed 1
+        agrivision sim greenhouse runs/small --length 4 --width 256 --height 212
+    """
+    from agrivision.sim.greenhouse import GreenhouseSpec
+    from agrivision.sim.greenhouse_drive import GreenhouseDriveSpec, simulate_greenhouse
+
+    if seed < 0:
+        raise ConfigError(f"--seed: expected >= 0, got {seed}")
+    base = GreenhouseDriveSpec()
+    spec = GreenhouseDriveSpec(
+        greenhouse=GreenhouseSpec(**{**base.greenhouse.model_dump(), "aisles": aisles, "length_m": length,
+                                     "curtains_per_aisle": curtains}),
+        image_size=(width, height))
+    with progress_bar(f"rendering {aisles} aisles", quiet) as ticker:
+        summary = simulate_greenhouse(spec, out, seed=seed, overwrite=overwrite, progress=ticker.set,
+                                      training_images=training_images)
+    say(quiet, f"wrote {summary.frames} RGB-D frames ({summary.distance_m:.1f} m driven, "
+               f"{summary.render_s_per_frame:.2f} s per frame, {summary.truth_voxels} truth voxels) to {out}")

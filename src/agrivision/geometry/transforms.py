@@ -183,7 +183,12 @@ class SE3:
         return SE3(rt, -rt @ self.translation)
 
     def __matmul__(self, other: SE3) -> SE3:
-        return SE3(self.rotation @ other.rotation, self.rotation @ other.translation + self.translation)
+        rot = self.rotation @ other.rotation
+        if not np.allclose(rot @ rot.T, np.eye(3), atol=1e-9):
+            # Long chains (odometry, pose graphs) accumulate rounding: project back onto SO(3).
+            u, _, vt = np.linalg.svd(rot)
+            rot = u @ vt
+        return SE3(rot, self.rotation @ other.translation + self.translation)
 
     def apply(self, points: ArrayLike) -> FloatArray:
         """Transform ``(..., 3)`` points from frame ``b`` into frame ``a``."""

@@ -30,6 +30,9 @@ class Segmenter:
 
     Attributes:
         segment: ``(N, H, W, 3) uint8`` images -> ``(N, h, w) uint8`` class masks.
+        class_names: the name of each class id (torch checkpoints; None when unknown).
+        probabilities: ``(N, H, W, 3) uint8`` images -> ``(N, C, h, w) float32`` softmax
+            probabilities (torch checkpoints; None for ONNX files, which give labels only).
         image_size: ``(H, W)`` of the training images, or None when unknown.
         name: the model file (recorded in metrics and error messages).
     """
@@ -37,6 +40,8 @@ class Segmenter:
     segment: Callable[[NDArray[np.uint8]], NDArray[np.uint8]]
     image_size: tuple[int, int] | None
     name: str
+    class_names: tuple[str, ...] | None = None
+    probabilities: Callable[[NDArray[np.uint8]], NDArray[np.float32]] | None = None
 
     def __call__(self, images: NDArray[np.uint8]) -> NDArray[np.uint8]:
         return self.segment(images)
@@ -63,12 +68,19 @@ def load_segmenter(path: str | os.PathLike[str], backend: str | None = None) -> 
         onnx_model = OnnxSegmenter(p)
         return Segmenter(lambda batch: np.asarray(onnx_model(batch), dtype=np.uint8), onnx_model.image_size,
                          p.name)
+    import torch
+
     from agrivision.learn.train import load_checkpoint, predict
 
     net, meta = load_checkpoint(p)
     cfg = meta["config"]
+
+    def softmax(batch: NDArray[np.uint8]) -> NDArray[np.float32]:
+        _, logits = predict(net, batch, input_size=cfg.input_size, return_logits=True)
+        return np.asarray(torch.softmax(torch.from_numpy(logits), dim=1).numpy(), dtype=np.float32)
+
     return Segmenter(lambda batch: np.asarray(predict(net, batch, input_size=cfg.input_size), dtype=np.uint8),
-                     cfg.image_size, p.name)
+                     cfg.image_size, p.name, tuple(meta["class_names"]), softmax)
 
 
 @dataclass(frozen=True)

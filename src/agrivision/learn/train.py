@@ -298,7 +298,7 @@ def train(config: TrainConfig, train_ds: Dataset, val_ds: Dataset,
                    "best_epoch": best_epoch, "best_val_loss": best_val,
                    "epochs_since_best": since_best, "history": history,
                    "config": config.model_dump(mode="python"),
-                   "class_names": list(CLASS_NAMES[:config.num_classes])}
+                   "class_names": list(config.class_names or CLASS_NAMES[:config.num_classes])}
         if improved:
             _save(best_path, payload)
         _save(last_path, payload)

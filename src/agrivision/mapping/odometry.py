@@ -7,6 +7,11 @@ its depth, and the source camera's pose solved by PnP with RANSAC; optionally re
 Open3D's dense multi-scale RGB-D odometry (photometric + geometric) from that start. A pair
 with fewer than ``min_inliers`` PnP inliers, or inliers below ``min_inlier_ratio`` of the
 matches, is reported as lost rather than given a pose.
+
+A frame's features are computed once (:func:`frame_features`) and can be matched against any
+number of other frames (:func:`match_frames`): the SLAM front end
+(:mod:`agrivision.mapping.slam`) matches each frame with its keyframe and keyframes with
+loop-closure candidates, and keeps only their features, not their images.
 """
 
 from __future__ import annotations
@@ -32,15 +37,41 @@ class OdometryResult:
             frame (the source camera's pose in the target frame); None when lost.
         matches: cross-checked feature matches with valid target depth.
         inliers: PnP RANSAC inliers.
+        inlier_points: ``(inliers, 3)`` the inliers' 3-D points in the target camera frame
+            (m), for a pose graph's information matrix; None when lost.
     """
 
     source_to_target: SE3 | None
     matches: int
     inliers: int
+    inlier_points: NDArray[np.float64] | None = None
 
     @property
     def ok(self) -> bool:
         return self.source_to_target is not None
+
+
+@dataclass(frozen=True)
+class FrameFeatures:
+    """ORB features of one RGB-D frame, with their 3-D points from the frame's depth.
+
+    Attributes:
+        uv: ``(N, 2)`` keypoint pixels ``(u, v)``.
+        descriptors: ``(N, 32)`` uint8 ORB descriptors.
+        points: ``(N, 3)`` keypoints back-projected with the depth under them, in the camera's
+            optical frame (m); NaN where ``valid`` is False.
+        valid: ``(N,)`` True where the depth is finite, > 0 and below ``max_depth_m``.
+        size: the image size ``(width, height)`` (px).
+    """
+
+    uv: NDArray[np.float64]
+    descriptors: NDArray[np.uint8]
+    points: NDArray[np.float64]
+    valid: NDArray[np.bool_]
+    size: tuple[int, int]
+
+    def __len__(self) -> int:
+        return len(self.uv)
 
 
 def _grey(image: NDArray[np.uint8], name: str) -> NDArray[np.uint8]:
@@ -51,10 +82,102 @@ def _grey(image: NDArray[np.uint8], name: str) -> NDArray[np.uint8]:
     return np.asarray(cv2.cvtColor(arr, cv2.COLOR_RGB2GRAY) if arr.ndim == 3 else arr, dtype=np.uint8)
 
 
+def frame_features(rgb: NDArray[np.uint8], depth: NDArray[np.float32], camera: PinholeCamera,
+                   config: OdometryConfig | None = None, name: str = "frame") -> FrameFeatures:
+    """ORB keypoints and descriptors of one frame and their 3-D points.
+
+    Args:
+        rgb: ``(H, W, 3)`` RGB or ``(H, W)`` grey uint8 image.
+        depth: ``(H, W)`` depth in metres (0 / NaN = none), registered to ``rgb``.
+        camera: the frame's camera (distortion is honoured when back-projecting).
+        config: feature count and depth limit (None: the defaults).
+        name: how errors name the frame (``"<name> depth"``, ``"<name> rgb"``).
+
+    Raises:
+        DataFormatError: a depth image of another size than the RGB image, or a non-uint8 image.
+        CalibrationError: images of another size than ``camera``.
+    """
+    config = config or OdometryConfig()
+    rgb_arr, depth_arr = np.asarray(rgb), np.asarray(depth)
+    if depth_arr.ndim != 2 or depth_arr.shape != rgb_arr.shape[:2]:
+        raise DataFormatError(f"{name} depth: expected an (H, W) image of the RGB image's size "
+                              f"{rgb_arr.shape[:2]}, got {depth_arr.shape}")
+    camera.check_image(rgb_arr, f"{name} rgb")
+    keypoints, descriptors = cv2.ORB.create(config.features).detectAndCompute(_grey(rgb_arr, f"{name} rgb"), None)
+    if descriptors is None or not keypoints:
+        return FrameFeatures(np.zeros((0, 2)), np.zeros((0, 32), np.uint8), np.zeros((0, 3)),
+                             np.zeros(0, bool), camera.size)
+    uv = np.array([k.pt for k in keypoints], dtype=np.float64)
+    d = depth_arr.astype(np.float64, copy=False)
+    if config.depth_window_px > 1:
+        # Corners on a silhouette: the rounded pixel under the keypoint may see the occluding
+        # surface or what lies behind it, which biases the motion (farther points: longer
+        # steps). Keypoints whose window spans a depth step are not used.
+        valid_d = np.isfinite(d) & (d > 0)
+        kernel = np.ones((config.depth_window_px, config.depth_window_px), np.uint8)
+        near = cv2.erode(np.where(valid_d, d, np.inf).astype(np.float32), kernel, borderType=cv2.BORDER_REPLICATE)
+        far = cv2.dilate(np.where(valid_d, d, 0).astype(np.float32), kernel, borderType=cv2.BORDER_REPLICATE)
+        with np.errstate(invalid="ignore"):
+            d = np.where(far - near <= config.max_depth_step * near, d, np.nan)
+    values, inside = sample_pixels(d, uv)
+    z = np.full(len(uv), np.nan)
+    z[inside] = values
+    with np.errstate(invalid="ignore"):
+        valid = np.isfinite(z) & (z > 0) & (z < config.max_depth_m)
+    points = np.full((len(uv), 3), np.nan)
+    if valid.any():
+        points[valid] = camera.unproject(uv[valid], z[valid])
+    return FrameFeatures(uv, np.asarray(descriptors, dtype=np.uint8), points, valid, camera.size)
+
+
+def match_frames(source: FrameFeatures, target: FrameFeatures, camera: PinholeCamera,
+                 config: OdometryConfig | None = None) -> OdometryResult:
+    """Motion from the target frame to the source frame's camera, from their features.
+
+    The target's matched features with valid depth are the 3-D points, the source's keypoints
+    their images: PnP RANSAC gives the source camera in the target frame.
+
+    Args:
+        source, target: :func:`frame_features` of the two frames (same camera).
+        camera: the camera of both frames.
+        config: RANSAC parameters and the lost rule (None: the defaults).
+    """
+    config = config or OdometryConfig()
+    if source.size != target.size:
+        raise DataFormatError(f"match_frames: expected features of images of one size, got "
+                              f"{source.size[0]}x{source.size[1]} and {target.size[0]}x{target.size[1]}")
+    if not len(source) or not len(target):
+        return OdometryResult(None, 0, 0)
+    matches = cv2.BFMatcher(cv2.NORM_HAMMING, crossCheck=True).match(target.descriptors, source.descriptors)
+    if not matches:
+        return OdometryResult(None, 0, 0)
+    query = np.array([m.queryIdx for m in matches])
+    train = np.array([m.trainIdx for m in matches])
+    valid = target.valid[query]
+    n = int(valid.sum())
+    if n < config.min_inliers:
+        return OdometryResult(None, n, 0)
+    object_points, image_points = target.points[query[valid]], source.uv[train[valid]]
+    cv2.setRNGSeed(config.seed)  # RANSAC draws from OpenCV's global generator
+    found, rvec, tvec, inliers = cv2.solvePnPRansac(
+        object_points, image_points, camera.K, camera.dist_coeffs,
+        reprojectionError=config.reprojection_px, iterationsCount=config.ransac_iterations)
+    count = 0 if inliers is None else len(inliers)
+    if not found or count < max(config.min_inliers, config.min_inlier_ratio * n):
+        return OdometryResult(None, n, count)
+    # PnP gives the target frame's points in the source camera: invert for source -> target.
+    rotation = np.asarray(cv2.Rodrigues(rvec)[0], dtype=np.float64)
+    source_to_target = SE3(rotation, np.asarray(tvec, dtype=np.float64).reshape(3)).inverse()
+    return OdometryResult(source_to_target, n, count, object_points[np.asarray(inliers).reshape(-1)])
+
+
 def rgbd_odometry(source_rgb: NDArray[np.uint8], source_depth: NDArray[np.float32],
                   target_rgb: NDArray[np.uint8], target_depth: NDArray[np.float32],
                   camera: PinholeCamera, config: OdometryConfig | None = None) -> OdometryResult:
     """Motion from the target frame to the source frame's camera.
+
+    :func:`frame_features` of both frames, :func:`match_frames`, and with ``config.refine``
+    :func:`dense_refine` from the PnP pose.
 
     Args:
         source_rgb, target_rgb: ``(H, W, 3)`` RGB or ``(H, W)`` grey uint8 images.
@@ -66,42 +189,20 @@ def rgbd_odometry(source_rgb: NDArray[np.uint8], source_depth: NDArray[np.float3
     for name, image in (("source_rgb", source_rgb), ("target_rgb", target_rgb),
                         ("source_depth", source_depth), ("target_depth", target_depth)):
         camera.check_image(np.asarray(image), name)
-    orb = cv2.ORB.create(config.features)
-    kp_t, des_t = orb.detectAndCompute(_grey(target_rgb, "target_rgb"), None)
-    kp_s, des_s = orb.detectAndCompute(_grey(source_rgb, "source_rgb"), None)
-    if des_t is None or des_s is None:
-        return OdometryResult(None, 0, 0)
-    matches = cv2.BFMatcher(cv2.NORM_HAMMING, crossCheck=True).match(des_t, des_s)
-    if not matches:
-        return OdometryResult(None, 0, 0)
-    uv_t = np.array([kp_t[m.queryIdx].pt for m in matches])
-    uv_s = np.array([kp_s[m.trainIdx].pt for m in matches])
-    values, inside = sample_pixels(np.asarray(target_depth, dtype=np.float64), uv_t)
-    z = np.full(len(uv_t), np.nan)
-    z[inside] = values
-    valid = np.isfinite(z) & (z > 0) & (z < config.max_depth_m)
-    n = int(valid.sum())
-    if n < config.min_inliers:
-        return OdometryResult(None, n, 0)
-    cv2.setRNGSeed(config.seed)  # RANSAC draws from OpenCV's global generator
-    found, rvec, tvec, inliers = cv2.solvePnPRansac(
-        camera.unproject(uv_t[valid], z[valid]), uv_s[valid], camera.K, camera.dist_coeffs,
-        reprojectionError=config.reprojection_px, iterationsCount=config.ransac_iterations)
-    count = 0 if inliers is None else len(inliers)
-    if not found or count < max(config.min_inliers, config.min_inlier_ratio * n):
-        return OdometryResult(None, n, count)
-    # PnP gives the target frame's points in the source camera: invert for source -> target.
-    rotation = np.asarray(cv2.Rodrigues(rvec)[0], dtype=np.float64)
-    source_to_target = SE3(rotation, np.asarray(tvec, dtype=np.float64).reshape(3)).inverse()
-    if config.refine:
-        source_to_target = _refine(source_rgb, source_depth, target_rgb, target_depth, camera,
-                                   source_to_target, config.max_depth_m)
-    return OdometryResult(source_to_target, n, count)
+    target = frame_features(target_rgb, target_depth, camera, config, "target")
+    source = frame_features(source_rgb, source_depth, camera, config, "source")
+    result = match_frames(source, target, camera, config)
+    if config.refine and result.source_to_target is not None:
+        refined = dense_refine(source_rgb, source_depth, target_rgb, target_depth, camera,
+                               result.source_to_target, config.max_depth_m)
+        return OdometryResult(refined, result.matches, result.inliers, result.inlier_points)
+    return result
 
 
-def _refine(source_rgb: NDArray[np.uint8], source_depth: NDArray[np.float32], target_rgb: NDArray[np.uint8],
-            target_depth: NDArray[np.float32], camera: PinholeCamera, init: SE3, max_depth_m: float) -> SE3:
-    """Open3D's multi-scale hybrid RGB-D odometry started from ``init``."""
+def dense_refine(source_rgb: NDArray[np.uint8], source_depth: NDArray[np.float32], target_rgb: NDArray[np.uint8],
+                 target_depth: NDArray[np.float32], camera: PinholeCamera, init: SE3, max_depth_m: float) -> SE3:
+    """Open3D's multi-scale hybrid (photometric + geometric) RGB-D odometry started from
+    ``init`` (source -> target); returns the refined source -> target motion."""
     import open3d as o3d
 
     def tensor(array: NDArray[np.float32] | NDArray[np.float64]) -> o3d.core.Tensor:
@@ -120,4 +221,4 @@ def _refine(source_rgb: NDArray[np.uint8], source_depth: NDArray[np.float32], ta
     return SE3(t[:3, :3], t[:3, 3])
 
 
-__all__ = ["OdometryResult", "rgbd_odometry"]
+__all__ = ["FrameFeatures", "OdometryResult", "dense_refine", "frame_features", "match_frames", "rgbd_odometry"]

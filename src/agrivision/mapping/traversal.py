@@ -59,11 +59,28 @@ def bayes_traversal_update(probabilities: ArrayLike, likelihood: ArrayLike) -> F
 
 def refine_by_traversal(keys: KeyArray, probabilities: ArrayLike, traversed: KeyArray,
                         likelihood: ArrayLike) -> tuple[FloatArray, NDArray[np.bool_]]:
-    """Apply :func:`bayes_traversal_update` to the map voxels (``keys``, ``probabilities``)
-    whose keys are in the sorted, unique ``traversed`` keys; returns the refined ``(K, C)``
-    probabilities and the ``(K,)`` mask of traversed map voxels."""
+    """Apply :func:`bayes_traversal_update` to the map voxels (``(K, 3)`` ``keys``, any order,
+    and their ``(K, C)`` ``probabilities``) whose keys are in the sorted, unique ``(T, 3)``
+    ``traversed`` keys; returns the refined ``(K, C)`` probabilities and the ``(K,)`` mask of
+    traversed map voxels.
+
+    Only the map keys inside the traversed keys' bounding box are searched for, which is what
+    keeps a long map with a short drive cheap; :meth:`LabelVoxelMap.refine
+    <agrivision.mapping.voxels.LabelVoxelMap.refine>` looks the traversed keys up in the map's
+    hash instead and costs nothing per map voxel beyond its probabilities.
+    """
     probs = np.array(probabilities, dtype=np.float64, copy=True)
-    hit = key_index(traversed, keys) >= 0
+    k = np.asarray(keys, dtype=np.int64).reshape(-1, 3)
+    table = np.asarray(traversed, dtype=np.int64).reshape(-1, 3)
+    hit = np.zeros(len(k), bool)
+    if len(k) and len(table):
+        # Column by column: numpy compares three (K,) columns far faster than a (K, 3) array's rows.
+        near = np.ones(len(k), bool)
+        for j in range(3):
+            col = k[:, j]
+            near &= (col >= table[:, j].min()) & (col <= table[:, j].max())
+        candidates = np.flatnonzero(near)
+        hit[candidates] = key_index(table, k[candidates]) >= 0
     probs[hit] = bayes_traversal_update(probs[hit], likelihood)
     return probs, hit
 
