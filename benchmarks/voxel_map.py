@@ -13,6 +13,9 @@ whole drive into a fresh map, the median of ``--repeats`` drives:
 * ``incremental_soft``: the same with ``(N, 3)`` soft probabilities;
 * ``unique_resort``: the former ``integrate`` (all keys of the map and the frame through
   ``np.unique(axis=0)`` and ``np.add.at`` every frame), the baseline;
+* ``incremental_1m_map`` / ``unique_resort_1m_map``: the same drive into a map that already
+  holds 1 million voxels elsewhere (filled untimed; the baseline over the first
+  ``--big-baseline-frames`` frames only): the new map's cost does not grow with the map;
 * ``o3d_vbg_tsdf``: Open3D's ``VoxelBlockGrid`` TSDF integration of the same depth images at
   0.2 m (no labels: a reference for a well-optimised C++ fusion, not the same task).
 
@@ -72,6 +75,9 @@ class UniqueResortMap:
         self.counts = np.zeros((len(self.keys), c))
         np.add.at(self.counts, inverse.reshape(-1), all_counts)
 
+    def __len__(self) -> int:
+        return len(self.keys)
+
 
 def _rot_z(a: float) -> np.ndarray:
     c, s = np.cos(a), np.sin(a)
@@ -130,68 +136,97 @@ def _median_s(run: Callable[[], object], repeats: int) -> float:
     return statistics.median(times)
 
 
-def integration(frames: list[dict[str, np.ndarray]], repeats: int, baseline_repeats: int,
-                with_o3d: bool) -> dict[str, dict[str, float]]:
-    classes = SemanticMapConfig().classes
-    n_points = sum(len(f["points"]) for f in frames)
-    n_valid = sum(int(np.isfinite(f["points"][:, 0]).sum()) for f in frames)
-    voxels: dict[str, int] = {}
+def _big_grid(offset_x: int) -> np.ndarray:
+    """``(1e6, 3)`` keys of a 100 m x 16 m x 5 m block of 0.2 m voxels, ``offset_x`` voxels along x."""
+    axes = np.meshgrid(np.arange(offset_x, offset_x + 500), np.arange(-40, 40), np.arange(25), indexing="ij")
+    return np.stack(axes, -1).reshape(-1, 3)
 
-    def incremental(soft: bool) -> None:
-        m = LabelVoxelMap(0.2, classes)
-        for f in frames:
-            if soft:
+
+def _prefilled(classes: tuple[str, ...], grid: np.ndarray, rng: np.random.Generator) -> LabelVoxelMap:
+    m = LabelVoxelMap(0.2, classes)
+    for chunk in np.array_split(np.arange(len(grid)), 10):  # 10 "frames" of 100k new voxels
+        m.integrate((grid[chunk] + 0.5) * 0.2, labels=rng.integers(0, len(classes), len(chunk)))
+    return m
+
+
+def integration(frames: list[dict[str, np.ndarray]], repeats: int, baseline_repeats: int,
+                with_o3d: bool, big_baseline_frames: int) -> dict[str, dict[str, float]]:
+    classes = SemanticMapConfig().classes
+    valid = [int(np.isfinite(f["points"][:, 0]).sum()) for f in frames]
+    voxels: dict[str, int] = {}
+    rng = np.random.default_rng(2)
+    far = _big_grid(1000)  # 200 m past the corridor: the drive adds its own voxels beside 1M others
+
+    def timed(m: LabelVoxelMap | UniqueResortMap, used: list[dict[str, np.ndarray]],
+              soft: bool = False) -> float:
+        t0 = time.perf_counter()
+        for f in used:
+            if isinstance(m, UniqueResortMap):
+                m.integrate(f["points"], f["labels"])
+            elif soft:
                 m.integrate(f["points"], probabilities=f["probs"])
             else:
                 m.integrate(f["points"], labels=f["labels"])
-        voxels["incremental"] = len(m)
+        seconds = time.perf_counter() - t0
+        voxels[type(m).__name__] = len(m)
+        return seconds
 
-    def unique_resort() -> None:
+    def resort_prefilled() -> UniqueResortMap:
         m = UniqueResortMap(0.2, len(classes))
-        for f in frames:
-            m.integrate(f["points"], f["labels"])
-        voxels["unique_resort"] = len(m.keys)
+        m.keys = far.astype(np.int64)  # already sorted lexicographically, as np.unique leaves them
+        m.counts = np.eye(len(classes))[rng.integers(0, len(classes), len(far))]
+        return m
 
-    runs: dict[str, tuple[Callable[[], object], int]] = {
-        "incremental": (lambda: incremental(False), repeats),
-        "incremental_soft": (lambda: incremental(True), repeats),
-        "unique_resort": (unique_resort, baseline_repeats),
+    n_big = max(1, min(big_baseline_frames, len(frames)))
+    k = len(frames)
+    # name: (one timed drive, how many drives, frames per drive)
+    runs: dict[str, tuple[Callable[[], float], int, int]] = {
+        "incremental": (lambda: timed(LabelVoxelMap(0.2, classes), frames), repeats, k),
+        "incremental_soft": (lambda: timed(LabelVoxelMap(0.2, classes), frames, soft=True), repeats, k),
+        "unique_resort": (lambda: timed(UniqueResortMap(0.2, len(classes)), frames), baseline_repeats, k),
+        "incremental_1m_map": (lambda: timed(_prefilled(classes, far, rng), frames), baseline_repeats, k),
+        "unique_resort_1m_map": (lambda: timed(resort_prefilled(), frames[:n_big]), 1, n_big),
     }
     if with_o3d:
-        runs["o3d_vbg_tsdf"] = (lambda: _o3d_tsdf(frames, voxels), repeats)
-    incremental(False)  # warm-up: Open3D's import and first allocations are not the map's cost
+        runs["o3d_vbg_tsdf"] = (lambda: _o3d_tsdf(frames, voxels), repeats, k)
+    timed(LabelVoxelMap(0.2, classes), frames)  # warm-up: Open3D's import, first allocations
+    drive_voxels = voxels["LabelVoxelMap"]
     out: dict[str, dict[str, float]] = {}
-    for name, (run, n) in runs.items():
-        seconds = _median_s(run, n)
-        out[name] = {"total_s": round(seconds, 3), "ms_per_frame": round(1000 * seconds / len(frames), 2),
-                     "mpoints_per_s": round(n_points / seconds / 1e6, 2),
-                     "mvalid_points_per_s": round(n_valid / seconds / 1e6, 2)}
-    # Same points, same voxels: the baseline and the new map must agree on the map's size.
-    assert voxels["incremental"] == voxels["unique_resort"], voxels
-    out["incremental"]["voxels"] = voxels["incremental"]
-    out["unique_resort"]["voxels"] = voxels["unique_resort"]
+    for name, (run, n, used) in runs.items():
+        seconds = statistics.median(run() for _ in range(n))
+        points, with_depth = WIDTH * HEIGHT * used, sum(valid[:used])
+        out[name] = {"total_s": round(seconds, 3), "ms_per_frame": round(1000 * seconds / used, 2),
+                     "mpoints_per_s": round(points / seconds / 1e6, 2),
+                     "mvalid_points_per_s": round(with_depth / seconds / 1e6, 2), "frames": used}
+        if name == "unique_resort":  # same points, same voxels: the baseline and the new map agree
+            assert voxels["UniqueResortMap"] == drive_voxels, voxels
+            out["incremental"]["voxels"] = out[name]["voxels"] = drive_voxels
     if "o3d_vbg_tsdf" in out:
         out["o3d_vbg_tsdf"]["blocks"] = voxels["o3d_vbg_tsdf"]
-    out["frames"] = {"count": len(frames), "points_per_frame": n_points / len(frames),
-                     "valid_per_frame": round(n_valid / len(frames))}
+    out["frames"] = {"count": len(frames), "points_per_frame": WIDTH * HEIGHT,
+                     "valid_per_frame": round(sum(valid) / len(frames))}
     return out
 
 
-def _o3d_tsdf(frames: list[dict[str, np.ndarray]], voxels: dict[str, int]) -> None:
+def _o3d_tsdf(frames: list[dict[str, np.ndarray]], voxels: dict[str, int]) -> float:
+    """Seconds of Open3D's TSDF integration of the drive (the grid's creation not timed)."""
     import open3d as o3d
 
     o3c = o3d.core
     device = o3c.Device("CPU:0")
     vbg = o3d.t.geometry.VoxelBlockGrid(attr_names=("tsdf", "weight"), attr_dtypes=(o3c.float32, o3c.float32),
                                         attr_channels=((1), (1)), voxel_size=0.2, block_resolution=8,
-                                        block_count=20000, device=device)
+                                        block_count=1000, device=device)
     intrinsic = o3c.Tensor([[FOCAL_PX, 0, WIDTH / 2], [0, FOCAL_PX, HEIGHT / 2], [0, 0, 1]], o3c.float64)
+    t0 = time.perf_counter()
     for f in frames:
         depth = o3d.t.geometry.Image(o3c.Tensor(f["depth"]))
         extrinsic = o3c.Tensor(np.linalg.inv(f["world_from_optical"]), o3c.float64)
         blocks = vbg.compute_unique_block_coordinates(depth, intrinsic, extrinsic, 1.0, MAX_RANGE_M)
         vbg.integrate(blocks, depth, intrinsic, extrinsic, 1.0, MAX_RANGE_M)
+    seconds = time.perf_counter() - t0
     voxels["o3d_vbg_tsdf"] = int(vbg.hashmap().size())
+    return seconds
 
 
 def search_all_keys(keys: np.ndarray, probabilities: np.ndarray, traversed: np.ndarray,
@@ -206,13 +241,8 @@ def search_all_keys(keys: np.ndarray, probabilities: np.ndarray, traversed: np.n
 def refinement(repeats: int) -> dict[str, float]:
     cfg = SemanticMapConfig()
     rng = np.random.default_rng(1)
-    axes = np.meshgrid(np.arange(500), np.arange(-40, 40), np.arange(25), indexing="ij")
-    grid = np.stack(axes, -1).reshape(-1, 3)
-    m = LabelVoxelMap(cfg.voxel_size_m, cfg.classes)
     t0 = time.perf_counter()
-    for chunk in np.array_split(np.arange(len(grid)), 10):  # 10 "frames" of 100k new voxels
-        centres = (grid[chunk] + 0.5) * cfg.voxel_size_m
-        m.integrate(centres, labels=rng.integers(0, 3, len(chunk)))
+    m = _prefilled(cfg.classes, _big_grid(0), rng)
     build_s = time.perf_counter() - t0
     poses = [SE3.from_rpy((float(x), 0.0, 0.0)) for x in np.arange(40.0, 40.0 + CORRIDOR_M, 0.1)]
     t0 = time.perf_counter()
@@ -239,10 +269,10 @@ def refinement(repeats: int) -> dict[str, float]:
 def _table(integ: dict[str, dict[str, float]], refine: dict[str, float]) -> str:
     count, voxels = integ["frames"]["count"], integ["incremental"]["voxels"]
     lines = [f"integration (median of the drives; {count} frames, a map of {voxels} voxels)",
-             f"{'method':<18} {'total s':>8} {'ms/frame':>9} {'Mpts/s':>8} {'Mvalid/s':>9}"]
+             f"{'method':<22} {'total s':>8} {'ms/frame':>9} {'Mpts/s':>8} {'Mvalid/s':>9}"]
     for name, row in integ.items():
         if name != "frames":
-            lines.append(f"{name:<18} {row['total_s']:>8.3f} {row['ms_per_frame']:>9.2f} "
+            lines.append(f"{name:<22} {row['total_s']:>8.3f} {row['ms_per_frame']:>9.2f} "
                          f"{row['mpoints_per_s']:>8.2f} {row['mvalid_points_per_s']:>9.2f}")
     lines += ["", f"refinement of {refine['map_voxels']} voxels ({refine['traversed_voxels']} traversed)",
               *(f"{k[:-3]:<26} {v:>8.1f} ms" for k, v in refine.items() if k.endswith("_ms"))]
@@ -254,12 +284,15 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=30, help="depth frames along the corridor")
     parser.add_argument("--repeats", type=int, default=5, help="timed drives / refinements (median)")
     parser.add_argument("--baseline-repeats", type=int, default=3, help="timed drives of unique_resort")
+    parser.add_argument("--big-baseline-frames", type=int, default=2,
+                        help="frames of unique_resort into the 1M-voxel map (~1 s each)")
     parser.add_argument("--no-o3d", action="store_true", help="skip Open3D's VoxelBlockGrid TSDF reference")
     parser.add_argument("--json", help="also write the figures to this JSON file")
     args = parser.parse_args()
     frames = synthetic_frames(args.frames)
     result = {"cpu": cpu_name(), "omp_num_threads": os.environ.get("OMP_NUM_THREADS", "default"),
-              "integration": integration(frames, args.repeats, args.baseline_repeats, not args.no_o3d),
+              "integration": integration(frames, args.repeats, args.baseline_repeats, not args.no_o3d,
+                                         args.big_baseline_frames),
               "refinement": refinement(args.repeats)}
     print(f"{result['cpu']}, OMP_NUM_THREADS={result['omp_num_threads']}, {args.frames} frames of "
           f"{WIDTH * HEIGHT} points ({result['integration']['frames']['valid_per_frame']} with depth)")

@@ -736,9 +736,13 @@ class SlamConfig(StageConfig):
                                                           "(0 = no loop closure)")
     loop_min_inliers: int = Field(60, ge=4, description="PnP inliers a loop closure needs (stricter than "
                                                         "odometry's min_inliers)")
-    information_scale: float = Field(
-        1.0, gt=0.0, description="factor on the edges' information matrices ([-p_x | I]^T [-p_x | I] summed "
-                                 "over the inliers' 3-D points, Open3D's convention)")
+    information: Literal["points", "reprojection"] = Field(
+        "reprojection", description="edge information matrices: 'points' = [-p_x | I]^T [-p_x | I] summed "
+                                    "over the inliers' 3-D points (Open3D's ICP convention), 'reprojection' "
+                                    "= the PnP pose's Fisher information from the inliers' reprojections")
+    reprojection_sigma_px: float = Field(1.0, gt=0.0, description="reprojection noise of 'reprojection' "
+                                                                  "information (px)")
+    information_scale: float = Field(1.0, gt=0.0, description="factor on the edges' information matrices")
     lost_information: float = Field(
         1.0, gt=0.0, description="information (identity times this) of an edge from the motion hint or "
                                  "the constant-velocity guess when visual odometry is lost")

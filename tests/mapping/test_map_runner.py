@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from agrivision.config import AgrivisionConfig, SemanticMapConfig
-from agrivision.errors import ConfigError, DataFormatError
+from agrivision.errors import ConfigError
 from agrivision.geometry import SE3, PinholeCamera
 from agrivision.io import episode as layout
 from agrivision.io.ply import read_ply
@@ -28,8 +28,8 @@ def _truth(episode):
 
 def _map(episode, config=None, labeller=None, estimate=False):
     config = config or AgrivisionConfig()
-    runner = MapRunner(config, labeller or MaskFolderLabeller(episode / layout.TRUTH_DIR / layout.CLASS_DIR, NAMES),
-                       estimate_poses=estimate)
+    labeller = labeller or MaskFolderLabeller(episode / layout.TRUTH_DIR / layout.CLASS_DIR, NAMES)
+    runner = MapRunner(config, labeller, estimate_poses=estimate)
     source = runner.source(episode, None if estimate else episode / layout.TRUTH_DIR / TRAJECTORY_FILE)
     frames = list(runner.run(source))
     return runner, frames, runner.finish()
@@ -157,7 +157,8 @@ def test_frames_beyond_a_gap_in_the_pose_file_are_skipped(tiny_greenhouse, tmp_p
     header, rows = truth[0], truth[1:]
     gapped = tmp_path / "gapped.tum"
     gapped.write_text("\n".join([header, *rows[:20], *rows[40:]]) + "\n")  # 2.5 s without poses
-    runner = MapRunner(AgrivisionConfig(), MaskFolderLabeller(tiny_greenhouse / layout.TRUTH_DIR / "class", NAMES))
+    labeller = MaskFolderLabeller(tiny_greenhouse / layout.TRUTH_DIR / "class", NAMES)
+    runner = MapRunner(AgrivisionConfig(), labeller)
     source = runner.source(tiny_greenhouse, gapped)
     used = list(runner.run(source))
     assert len(source.skipped) >= 15 and len(used) == len(rows) - len(source.skipped)

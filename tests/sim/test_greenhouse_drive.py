@@ -71,7 +71,8 @@ def test_kinect_depth_range_noise_and_dropouts():
 
 def test_truth_voxels_are_the_majority_class_of_the_surface():
     house = build_greenhouse(GreenhouseSpec(aisles=2, length_m=2.0, leaves_per_plant=5), seed=0)
-    points, classes = surface_samples(house.scene, 0.05)
+    points, classes, normals = surface_samples(house.scene, 0.05)
+    np.testing.assert_allclose(np.linalg.norm(normals, axis=1), 1.0)
     assert set(np.unique(classes)) == set(GREENHOUSE_CLASS_IDS.values())
     keys, cls = truth_voxels(house, 0.2)
     # The floor of the aisle centre (z = 0: key 0): pavement; a bench-top voxel: building.

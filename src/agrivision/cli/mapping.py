@@ -52,17 +52,33 @@ def _xy(text: str, option: str) -> tuple[float, float]:
 @map_app.command("build")
 def map_build(
     bag: Annotated[Path, typer.Argument(help="Bag (or episode folder) with colour, registered depth and "
-                                        "the colour CameraInfo (and wheel odometry for --odometry).")],
+                                        "the colour CameraInfo (and wheel odometry for --odometry); or an "
+                                        "RGB-D folder: color/ (or rgb/) and depth/ (16-bit PNG / PGM) "
+                                        "matched by file stem, with --camera.")],
     out: Annotated[Path, typer.Option("--out", "-o", help="Output folder.")],
     poses: Annotated[Path | None, typer.Option(help="Robot poses as a TUM / CSV trajectory (base_link in "
                                                "the map frame; the camera mount from the bag's static "
-                                               "TF).")] = None,
+                                               "TF, else semantic_map.camera_mount, else none: the "
+                                               "camera's own poses). Without stamps (slambook pose.txt: "
+                                               "tx ty tz qx qy qz qw) pose k is the k-th image's.")] = None,
+    camera: Annotated[Path | None, typer.Option(help="Colour camera calibration (ROS camera_info YAML or "
+                                                "OpenCV FileStorage YAML / XML, e.g. RTAB-Map's calib "
+                                                "yaml); needed for an image folder, overrides a bag's "
+                                                "CameraInfo.")] = None,
+    depth_scale: Annotated[float, typer.Option(help="Metres per count of an image folder's 16-bit depth "
+                                               "images (0.001: millimetres; TUM RGB-D: 0.0002).")] = 0.001,
     odometry: Annotated[bool, typer.Option("--odometry", help="Estimate the poses: RGB-D odometry chained "
                                            "frame to frame, loop closures and a pose graph.")] = False,
     segmenter: Annotated[Path | None, typer.Option(help="Segmentation checkpoint of `agrivision train` "
                                                    "with the map's classes (train.class_names).")] = None,
     labels: Annotated[Path | None, typer.Option(help="Instead of a segmenter: a folder of label masks named "
                                                 "like the frames (e.g. an episode's ground_truth/class).")]
+    = None,
+    single_class: Annotated[str | None, typer.Option(help="Instead of labels (real frames have none): every "
+                                                     "pixel is class NAME, the map a one-class voxel "
+                                                     "occupancy map (semantic_map.classes becomes [NAME], "
+                                                     "traversable_likelihood [1.0]; cost_map roles are "
+                                                     "cleared, so only occupancy_costmap is written).")]
     = None,
     soft: Annotated[bool, typer.Option("--soft", help="Sum the segmenter's softmax probabilities into the "
                                        "voxels instead of counting its labels (Sec. VI).")] = False,
@@ -80,30 +96,48 @@ def map_build(
     map_unrefined.ply, cloud.ply (labelled points), costmap.pgm/.yaml (ROS map_server: structure
     lethal, floor free, plants costed by their tree probability, unknown 205),
     occupancy_costmap.pgm/.yaml (every occupied voxel an obstacle), trajectory.tum, frames.csv,
-    skipped.csv, metrics.json and config.yaml.
+    skipped.csv, metrics.json and config.yaml. costmap.pgm/.yaml is left out (with a note) when none
+    of the map's classes has a cost_map role (e.g. --single-class).
 
     Examples:
         agrivision map runs/gh --poses runs/gh/ground_truth/trajectory.tum --segmenter cnn/best.pt -o runs/map
         agrivision map runs/gh --odometry --segmenter cnn/best.pt --soft -o runs/map_slam
+        agrivision map joinMap --camera kinect.yaml --poses joinMap/pose.txt --single-class occupied -o runs/jm
     """
     from agrivision.cli._runs import no_frame_error, record_skips, write_run_metrics
     from agrivision.config import load_config
     from agrivision.io.runs import RunWriter
-    from agrivision.mapping.runner import MapRunner, MaskFolderLabeller, SegmenterLabeller
+    from agrivision.mapping.runner import MapRunner, MaskFolderLabeller, SegmenterLabeller, SingleClassLabeller
 
-    cfg = load_config(config, {"semantic_map": {"soft_labels": True}} if soft else None)
-    if (segmenter is None) == (labels is None):
-        raise ConfigError("--segmenter / --labels: give one source of labels")
+    if sum(x is not None for x in (segmenter, labels, single_class)) != 1:
+        raise ConfigError("--segmenter / --labels / --single-class: give one source of labels")
+    overrides: dict[str, Any] = {}
+    if soft:
+        overrides["semantic_map"] = {"soft_labels": True}
+    if single_class is not None:
+        overrides["semantic_map"] = {"classes": [single_class], "traversable_likelihood": [1.0],
+                                     "label_names": [single_class]}
+        overrides["cost_map"] = {"lethal_classes": [], "floor_classes": [], "plant_classes": []}
+    cfg = load_config(config, overrides or None)
     if soft and segmenter is None:
         raise ConfigError("--soft: needs --segmenter (label masks have no probabilities)")
-    if segmenter is not None:
+    if single_class is not None:
+        labeller: Any = SingleClassLabeller(single_class)
+    elif segmenter is not None:
         from agrivision.learn.segmenter import load_segmenter
 
-        labeller: Any = SegmenterLabeller(load_segmenter(segmenter), soft=cfg.semantic_map.soft_labels)
+        labeller = SegmenterLabeller(load_segmenter(segmenter), soft=cfg.semantic_map.soft_labels)
     else:
         labeller = MaskFolderLabeller(Path(labels), cfg.semantic_map.label_names)  # type: ignore[arg-type]
+    if not (depth_scale > 0 and depth_scale < float("inf")):
+        raise ConfigError(f"--depth-scale: expected metres per depth count > 0 (0.001 = mm), got {depth_scale}")
     runner = MapRunner(cfg, labeller, estimate_poses=odometry)
-    source = runner.source(bag, poses)
+    model = None
+    if camera is not None:
+        from agrivision.geometry.camera import PinholeCamera
+
+        model = PinholeCamera.from_file(camera)
+    source = runner.source(bag, poses, camera=model, depth_scale_m=depth_scale)
     writer = RunWriter(out, overwrite=overwrite, command="map", results_name="frames.csv")
     started = time.perf_counter()
     integrated = 0
@@ -123,15 +157,23 @@ def map_build(
         metrics = write_map_outputs(writer, cfg, semantic)
         write_run_metrics(writer, skipped, source.dropped, **metrics, **{
             "points.integrated": integrated, "seconds": seconds,
+            "points.per_s": integrated / seconds if seconds > 0 else 0.0,
             "odometry.lost_frames": sum(int(r["odometry_lost"]) for r in writer.results)})
+    note = metrics.get("costmap.skipped")
+    if note:
+        say(quiet, f"note: {COSTMAP_YAML} not written: {note}; {OCCUPANCY_YAML} is "
+                   "(`agrivision map plan --occupancy`)")
     say(quiet, f"{len(semantic.voxels)} voxels from {len(writer.results)} frames "
                f"({metrics['traversed.voxels']} traversed, {metrics['traversed.turned_to_tree']} turned to "
                "tree) "
-               f"-> {out / MAP_PLY}, {out / COSTMAP_YAML}; {len(skipped)} frames skipped")
+               f"-> {out / MAP_PLY}, {out / (OCCUPANCY_YAML if note else COSTMAP_YAML)}; {len(skipped)} frames "
+               "skipped")
 
 
 def write_map_outputs(writer: Any, cfg: Any, semantic: Any) -> dict[str, object]:
-    """The map folder's PLYs, cost maps and trajectory; returns the map's metrics."""
+    """The map folder's PLYs, cost maps and trajectory; returns the map's metrics. The semantic cost
+    map is left out (``costmap.skipped`` says why) when none of the map's classes has a cost_map
+    role: it would only repeat the occupancy cost map."""
     import numpy as np
 
     from agrivision.io.sync import Trajectory
@@ -147,9 +189,14 @@ def write_map_outputs(writer: Any, cfg: Any, semantic: Any) -> dict[str, object]
     writer.record(UNREFINED_PLY)
     write_cloud_ply(writer.path(CLOUD_PLY), semantic.cloud_points, semantic.cloud_labels, sm.classes)
     writer.record(CLOUD_PLY)
-    for name, grid in ((COSTMAP_YAML, cost_map_from_voxels(voxels.keys, semantic.after, sm.classes,
-                                                          sm.voxel_size_m, cfg.cost_map)),
-                       (OCCUPANCY_YAML, occupancy_cost_map(voxels.keys, sm.voxel_size_m, cfg.cost_map))):
+    roles = {*cfg.cost_map.lethal_classes, *cfg.cost_map.floor_classes, *cfg.cost_map.plant_classes}
+    skip = None if roles & set(sm.classes) else (
+        f"no class of the map {list(sm.classes)} has a cost_map role (lethal_classes, floor_classes, "
+        "plant_classes)")
+    grids = [] if skip else [(COSTMAP_YAML, cost_map_from_voxels(voxels.keys, semantic.after, sm.classes,
+                                                                 sm.voxel_size_m, cfg.cost_map))]
+    grids.append((OCCUPANCY_YAML, occupancy_cost_map(voxels.keys, sm.voxel_size_m, cfg.cost_map)))
+    for name, grid in grids:
         grid.write_occupancy(writer.path(name))
         writer.record(name)
         writer.record(name.replace(".yaml", ".pgm"))
@@ -163,7 +210,8 @@ def write_map_outputs(writer: Any, cfg: Any, semantic: Any) -> dict[str, object]
     tree = sm.classes.index("tree") if "tree" in sm.classes else None
     hit = semantic.traversed
     before, after = semantic.before[hit].argmax(axis=1), semantic.after[hit].argmax(axis=1)
-    return {"voxels": len(voxels), "traversed.voxels": int(hit.sum()),
+    extra: dict[str, object] = {"costmap.skipped": skip} if skip else {}
+    return {"voxels": len(voxels), "traversed.voxels": int(hit.sum()), **extra,
             "traversed.turned_to_tree": 0 if tree is None else int(((before != tree) & (after == tree)).sum()),
             "classes": {c: int((semantic.after.argmax(axis=1) == i).sum()) for i, c in enumerate(sm.classes)}}
 

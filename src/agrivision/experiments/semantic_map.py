@@ -109,31 +109,37 @@ class NoisyMaskLabeller(MaskFolderLabeller):
         return (noisy_labels(super().__call__(frame), self.rng) + 1).astype(np.uint8)
 
 
-def _sizes(quick: bool) -> dict[str, Any]:
-    """Drive, image, training and planning sizes of a full or quick run."""
-    if quick:
-        return {"length_m": 4.0, "image_size": (192, 160), "train_drives": 1, "epochs": 4,
-                "input_size": (80, 96), "pairs": 12, "pixel_stride": 2}
-    return {"length_m": 12.0, "image_size": (512, 424), "train_drives": 2, "epochs": 12,
-            "input_size": (160, 192), "pairs": 50, "pixel_stride": 2}
+#: Drive, image, training and planning sizes: the full run, ``--quick`` and the test suite's.
+SIZES: dict[str, dict[str, Any]] = {
+    "full": {"length_m": 12.0, "image_size": (512, 424), "train_drives": 2, "epochs": 12,
+             "input_size": (160, 192), "pairs": 50, "curtains": 2, "speed_m_s": 0.4},
+    "quick": {"length_m": 4.0, "image_size": (192, 160), "train_drives": 1, "epochs": 4,
+              "input_size": (80, 96), "pairs": 12, "curtains": 1, "speed_m_s": 0.4},
+    "test": {"length_m": 2.0, "image_size": (96, 80), "train_drives": 1, "epochs": 2,
+             "input_size": (40, 48), "pairs": 4, "curtains": 1, "speed_m_s": 0.8},
+}
 
 
-def drive_spec(quick: bool) -> GreenhouseDriveSpec:
-    s = _sizes(quick)
+def drive_spec(size: str) -> GreenhouseDriveSpec:
+    """The simulated drive of a run of ``size`` (:data:`SIZES`)."""
+    s = SIZES[size]
     base = GreenhouseDriveSpec()
     house = GreenhouseSpec(**{**base.greenhouse.model_dump(), "length_m": s["length_m"],
-                              "curtains_per_aisle": 1 if quick else 2})
-    return GreenhouseDriveSpec(greenhouse=house, image_size=s["image_size"])
+                              "curtains_per_aisle": s["curtains"]})
+    return GreenhouseDriveSpec(greenhouse=house, image_size=s["image_size"], speed_m_s=s["speed_m_s"])
 
 
-def run(out: str | Path, quick: bool = False, seed: int = 0) -> Iterator[str]:
+def run(out: str | Path, quick: bool = False, seed: int = 0, size: str | None = None) -> Iterator[str]:
     """Simulate, train, map four ways, score and plan; yields progress; writes metrics.json,
-    the config and map_views.png."""
+    the config and map_views.png. ``size`` (:data:`SIZES`) overrides ``quick``."""
     if seed < 0:
         raise ConfigError(f"seed: expected >= 0, got {seed}")
+    size = size or ("quick" if quick else "full")
+    if size not in SIZES:
+        raise ConfigError(f"size: expected one of {', '.join(SIZES)}, got '{size}'")
     out = check_output(Path(out))
-    sizes = _sizes(quick)
-    spec = drive_spec(quick)
+    sizes = SIZES[size]
+    spec = drive_spec(size)
     episodes = out / "episodes"
     started = time.perf_counter()
     test = episodes / f"test_{seed}"
@@ -150,11 +156,11 @@ def run(out: str | Path, quick: bool = False, seed: int = 0) -> Iterator[str]:
     checkpoint, train_metrics = train_segmenter(out / "segmenter", train_dirs, sizes, seed)
     yield f"segmenter trained: {checkpoint} (val loss {train_metrics['best_val_loss']:.3f})"
 
-    config = AgrivisionConfig(semantic_map=SemanticMapConfig(pixel_stride=sizes["pixel_stride"]))
+    config = AgrivisionConfig()
     from agrivision.learn.segmenter import load_segmenter
 
     segmenter = load_segmenter(checkpoint)
-    metrics: dict[str, Any] = {"quick": quick, "seed": seed, "frames": summary.frames,
+    metrics: dict[str, Any] = {"quick": quick, "size": size, "seed": seed, "frames": summary.frames,
                                "distance_m": summary.distance_m, "train": train_metrics,
                                "segmentation": score_segmentation(segmenter, test)}
     truth_keys, truth_class = read_truth_voxels(test)

@@ -1,9 +1,15 @@
-"""Seed 2 (Matsuzaki et al. 2018): 3D semantic maps of greenhouses, refined by where the robot
-drove.
+"""Matsuzaki et al. 2018: 3-D semantic maps of greenhouses, refined by where the robot drove,
+and the cost maps a robot plans on.
 
-Built so far: the map core — label histograms in 0.2 m voxels (:mod:`.voxels`, eq. 1), the
-Bayes refinement of the voxels inside the robot's cuboid along its trajectory
-(:mod:`.traversal`, eq. 2, Table I) — and frame-to-frame RGB-D odometry (:mod:`.odometry`).
-The greenhouse simulator is :mod:`agrivision.sim.greenhouse`. Not built yet: SLAM (chained
-odometry, loop closure), the segmentation network, cost maps and planning.
+* :mod:`.voxels`: label histograms in 0.2 m voxels (eq. 1), incremental (a hash of voxel keys);
+* :mod:`.traversal`: the voxels inside the robot's cuboid along its drive and their Bayes
+  refinement (eq. 2, Table I);
+* :mod:`.odometry`, :mod:`.slam`: RGB-D feature odometry, keyframes, loop closures and Open3D's
+  pose graph (RTAB-Map's role in the paper);
+* :mod:`.runner`: :class:`~agrivision.mapping.runner.MapRunner`, a recording to a refined map
+  (``agrivision map``);
+* :mod:`.costmap`, :mod:`.planning`: the traversability cost map and minimum-cost paths;
+* :mod:`.export`: the map and labelled clouds as PLY.
+
+The greenhouse simulator is :mod:`agrivision.sim.greenhouse` / :mod:`agrivision.sim.greenhouse_drive`.
 """

@@ -13,6 +13,12 @@ once; with SLAM the labelled points wait (in the camera frame) for the optimised
 :meth:`MapRunner.finish` integrates what waits (eq. 1) and refines the voxels the robot's cuboid
 passed through (eq. 2, Table I). ``agrivision map`` and ``agrivision experiment semantic-map``
 both run this runner.
+
+Real RGB-D folders (:func:`agrivision.sources.frames.rgbd_folder_roles`: ``color/`` or ``rgb/``
+beside ``depth/``, e.g. slambook's ``joinMap``, RTAB-Map's ``data/rgbd``) are sources too, with a
+given camera model and a trajectory file (one without stamps poses image k with pose k). They have
+no labels: :class:`SingleClassLabeller` gives every pixel one class, so the map is a plain voxel
+occupancy map.
 """
 
 from __future__ import annotations
@@ -32,10 +38,17 @@ from agrivision.errors import AgrivisionError, CalibrationError, ConfigError, Da
 from agrivision.geometry.camera import PinholeCamera
 from agrivision.geometry.transforms import SE3
 from agrivision.io.bags import BagReader, TfMessage
-from agrivision.io.masks import read_mask_png
+from agrivision.io.masks import DEPTH_PNG_SCALE_M, read_mask_png
 from agrivision.mapping.traversal import traversed_voxels
 from agrivision.mapping.voxels import KeyArray, LabelVoxelMap
-from agrivision.sources.frames import Frame, FrameSource, PoseSpec, SkippedFrame, frame_source
+from agrivision.sources.frames import (
+    Frame,
+    FrameSource,
+    PoseSpec,
+    SkippedFrame,
+    frame_source,
+    rgbd_folder_roles,
+)
 
 #: Image roles of an RGB-D recording: colour (primary) and registered depth.
 RGBD_ROLES = ("rgb", "depth")
@@ -97,6 +110,23 @@ class MaskFolderLabeller:
 
     def __call__(self, frame: Frame) -> NDArray[np.generic]:
         return read_mask_png(Path(self.folder) / f"{frame.name}.png")
+
+
+@dataclass
+class SingleClassLabeller:
+    """Every pixel is class ``name`` (frames without labels, e.g. real RGB-D data): the map is a
+    voxel occupancy map with one class (``semantic_map.classes`` must be ``(name,)``)."""
+
+    name: str
+    names: tuple[str, ...] = field(init=False)
+
+    def __post_init__(self) -> None:
+        if not self.name.strip():
+            raise ConfigError("--single-class: expected a class name, got ''")
+        self.names = (self.name,)
+
+    def __call__(self, frame: Frame) -> NDArray[np.generic]:
+        return np.zeros(frame.image("rgb").shape[:2], np.uint8)
 
 
 @dataclass(frozen=True)
@@ -176,10 +206,17 @@ class MapRunner:
         self.voxels = LabelVoxelMap(cfg.voxel_size_m, cfg.classes)
 
     # ------------------------------------------------------------------ source
-    def source(self, path: str | os.PathLike[str], poses: str | os.PathLike[str] | None = None) -> FrameSource:
-        """Colour and depth images with the colour CameraInfo; poses from ``poses`` (a TUM / CSV
-        trajectory file), else the configured pose topic, unless SLAM estimates them (wheel
-        odometry, when the bag has it, bridges frames vision cannot pose)."""
+    def source(self, path: str | os.PathLike[str], poses: str | os.PathLike[str] | None = None,
+               camera: PinholeCamera | None = None, depth_scale_m: float = DEPTH_PNG_SCALE_M) -> FrameSource:
+        """Colour and depth images with the colour CameraInfo (or ``camera``); poses from ``poses``
+        (a TUM / CSV / slambook trajectory file: one without stamps poses the k-th image with the
+        k-th pose), else the configured pose topic, unless SLAM estimates them (wheel odometry,
+        when the bag has it, bridges frames vision cannot pose).
+
+        ``path`` may be a bag, an episode, an RGB-D folder (``color/`` or ``rgb/`` and ``depth/``
+        matched by stem; depth ``depth_scale_m`` metres per count) or a folder of colour images
+        with a ``depth/`` sub-folder; a folder needs ``camera`` (it has no CameraInfo).
+        """
         cfg = self.config
         if poses is not None and self.estimate_poses:
             raise ConfigError("--poses and --odometry: give one source of poses")
@@ -190,12 +227,22 @@ class MapRunner:
             raise ConfigError(f"{path}: no poses: give a trajectory file (--poses), a pose topic (topics.pose) "
                               "or estimate them (--odometry)")
         is_bag = _is_bag(path)
+        if not is_bag and camera is None:
+            raise ConfigError(f"{path}: an image folder has no CameraInfo; give the colour camera with "
+                              "--camera FILE (ROS camera_info YAML or OpenCV FileStorage)")
+        cameras = {"rgb": camera} if camera is not None else None
         odometry = False
         if is_bag and self.estimate_poses:
             with BagReader(_bag_path(path)) as bag:
                 odometry = cfg.topics.odometry in bag.topic_names
-        source = frame_source(path, RGBD_ROLES, cfg.topics, cfg.sync,
-                              camera_info_roles=("rgb",) if is_bag else (), pose=spec, odometry=odometry)
+        roles = None if is_bag else rgbd_folder_roles(path)
+        if roles is not None:
+            source = FrameSource(path, roles, cameras=cameras, pose=spec, max_gap_s=cfg.sync.max_gap_s,
+                                 max_image_offset_s=cfg.sync.max_image_offset_s, depth_scale_m=depth_scale_m)
+        else:
+            source = frame_source(path, RGBD_ROLES, cfg.topics, cfg.sync, cameras=cameras,
+                                  camera_info_roles=("rgb",) if is_bag else (), pose=spec, odometry=odometry,
+                                  depth_scale_m=depth_scale_m)
         self.base_from_camera = self._mount(source)
         return source
 
@@ -358,4 +405,4 @@ def path_length_m(poses: Sequence[SE3]) -> float:
 
 
 __all__ = ["CLOUD_EVERY", "Labeller", "MapFrame", "MapRunner", "MaskFolderLabeller", "RGBD_ROLES",
-           "SegmenterLabeller", "SemanticMap", "path_length_m"]
+           "SegmenterLabeller", "SemanticMap", "SingleClassLabeller", "path_length_m"]

@@ -67,6 +67,26 @@ def edge_information(points: FloatArray, scale: float = 1.0) -> FloatArray:
     return scale * np.einsum("kri,krj->ij", jac, jac)
 
 
+def reprojection_information(points: FloatArray, camera: PinholeCamera, sigma_px: float = 1.0) -> FloatArray:
+    """``(6, 6)`` Fisher information of a PnP pose from its inliers: ``sum_k J_k^T J_k / sigma^2``,
+    ``J_k`` the ``(2, 6)`` derivative of inlier ``k``'s projection in the source camera (``(K, 3)``
+    ``points`` in that camera's frame, m) with respect to Open3D's edge perturbation
+    ``[alpha beta gamma a b c]`` (right-multiplied on ``T_target_source``)."""
+    q = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    x, y, z = q[:, 0], q[:, 1], q[:, 2]
+    proj = np.zeros((len(q), 2, 3))
+    proj[:, 0, 0], proj[:, 0, 2] = camera.fx / z, -camera.fx * x / z**2
+    proj[:, 1, 1], proj[:, 1, 2] = camera.fy / z, -camera.fy * y / z**2
+    # T_target_source exp(d) moves a source-frame point q to q - w x q - v = q + [q]x w - v.
+    dq = np.zeros((len(q), 3, 6))
+    dq[:, 0, 1], dq[:, 0, 2] = -z, y
+    dq[:, 1, 0], dq[:, 1, 2] = z, -x
+    dq[:, 2, 0], dq[:, 2, 1] = -y, x
+    dq[:, :, 3:] = -np.eye(3)
+    jac = proj @ dq
+    return np.einsum("kri,krj->ij", jac, jac) / sigma_px**2
+
+
 @dataclass(frozen=True)
 class _Keyframe:
     frame: int
@@ -187,9 +207,7 @@ class RgbdSlam:
                 or np.linalg.norm(keyframe_from_camera.translation) >= cfg.keyframe_distance_m
                 or rotation_angle_deg(keyframe_from_camera) >= cfg.keyframe_angle_deg
                 or inliers < cfg.keyframe_min_inliers):
-            # Information in the new keyframe's (the edge source's) frame, where Open3D's
-            # misalignment X^-1 T_target^-1 T_source of the edge lives.
-            information = (edge_information(keyframe_from_camera.inverse().apply(points), cfg.information_scale)
+            information = (self._information(keyframe_from_camera.inverse().apply(points), camera)
                            if tracked else cfg.lost_information * np.eye(6))
             new = len(self._keyframes)
             self._edges.append(_Edge(new, kf_index, keyframe_from_camera, information, loop=False))
@@ -238,8 +256,16 @@ class RgbdSlam:
             if result.source_to_target is not None and result.inlier_points is not None:
                 points = result.source_to_target.inverse().apply(result.inlier_points)
                 self._edges.append(_Edge(new, j, result.source_to_target,
-                                         edge_information(points, cfg.information_scale), loop=True))
+                                         self._information(points, camera), loop=True))
                 self.loop_closures += 1
+
+    def _information(self, source_points: FloatArray, camera: PinholeCamera) -> FloatArray:
+        """An edge's information from its inliers' 3-D points in the source (new) keyframe's
+        frame, where Open3D's misalignment ``X^-1 T_target^-1 T_source`` of the edge lives."""
+        cfg = self.config
+        if cfg.information == "points":
+            return edge_information(source_points, cfg.information_scale)
+        return cfg.information_scale * reprojection_information(source_points, camera, cfg.reprojection_sigma_px)
 
     def odometry_poses(self) -> list[SE3]:
         """``T_world_camera`` of every frame from the front end alone (no graph optimisation)."""
@@ -280,6 +306,7 @@ class RgbdSlam:
         with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
             reg.global_optimization(graph, reg.GlobalOptimizationLevenbergMarquardt(),
                                     reg.GlobalOptimizationConvergenceCriteria(), option)
+        self.loops_kept = sum(1 for e in graph.edges if e.uncertain)
         # Orthonormalise: the optimiser's rotations drift from SO(3) by rounding only.
         out = []
         for node in graph.nodes:

@@ -12,7 +12,9 @@ voxel bounding box), those are looked up in a persistent hash map (Open3D's
 ``open3d.core.HashMap``, voxel key -> row) and their histograms are added to the rows; new
 voxels are appended. Rows are therefore in **insertion order** (the order voxels were first
 seen; within one :meth:`LabelVoxelMap.integrate` call in no particular order), not sorted:
-use :meth:`LabelVoxelMap.index_of` to find a voxel, never a search over :attr:`keys`.
+use :meth:`LabelVoxelMap.index_of` to find a voxel, never a search over :attr:`keys`. The
+order depends only on the points, so two maps fed the same points in the same calls (with
+different labels, say) have the same rows.
 """
 
 from __future__ import annotations

@@ -235,11 +235,11 @@ def _leaves(base: FloatArray, instance: NDArray[np.int64], rng: np.random.Genera
                       np.full(n, _TREE, np.int64), MATERIALS["plant"], rgb, np.full(n, 0.5))
 
 
-def surface_samples(scene: Scene, spacing_m: float, seed: int = 0, with_normals: bool = False
-                    ) -> tuple[FloatArray, NDArray[np.uint8]] | tuple[FloatArray, NDArray[np.uint8], FloatArray]:
+def surface_samples(scene: Scene, spacing_m: float, seed: int = 0
+                    ) -> tuple[FloatArray, NDArray[np.uint8], FloatArray]:
     """``(N, 3)`` points spread over every triangle (about one per ``spacing_m^2``, at least one
-    per triangle) and their ``(N,)`` class ids: the scene's true surface, for truth per voxel;
-    with ``with_normals`` also the ``(N, 3)`` unit normals of their triangles."""
+    per triangle), their ``(N,)`` class ids and the ``(N, 3)`` unit normals of their triangles:
+    the scene's true surface, for truth per voxel."""
     rng = np.random.default_rng(seed)
     tri = scene.vertices[scene.triangles].astype(np.float64)
     area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
@@ -250,8 +250,6 @@ def surface_samples(scene: Scene, spacing_m: float, seed: int = 0, with_normals:
     a, b = np.where(flip, 1 - a, a), np.where(flip, 1 - b, b)
     t = tri[owner]
     points = t[:, 0] + a[:, None] * (t[:, 1] - t[:, 0]) + b[:, None] * (t[:, 2] - t[:, 0])
-    if not with_normals:
-        return points, scene.class_id[owner]
     normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
     return points, scene.class_id[owner], normal[owner]

@@ -211,7 +211,7 @@ def truth_voxels(house: Greenhouse, voxel_size_m: float) -> tuple[NDArray[np.int
     """``(K, 3)`` keys ``floor(p / size)`` of the voxels the scene's surface passes within
     :data:`TRUTH_SURFACE_TOLERANCE_M` of, and the ``(K,)`` class id (1 building, 2 tree, 3 pavement)
     that covers most of each by area."""
-    points, classes, normals = surface_samples(house.scene, TRUTH_SAMPLE_SPACING_M, with_normals=True)
+    points, classes, normals = surface_samples(house.scene, TRUTH_SAMPLE_SPACING_M)
     # Walls and the floor lie on voxel boundaries (x, y, z multiples of 0.2 m): a surface counts
     # in every voxel within TRUTH_SURFACE_TOLERANCE_M of it, as its measured points do.
     offsets = (-TRUTH_SURFACE_TOLERANCE_M, 0.0, TRUTH_SURFACE_TOLERANCE_M)

@@ -17,6 +17,18 @@ poses, odometry and attitude are interpolated (:func:`agrivision.io.sync.pose_at
 decoded (a NaN fix, a corrupt image) are listed in :attr:`FrameSource.dropped`, as are the GNSS
 fixes the GNSS track could not use.
 
+**Stamp-less trajectories.** A trajectory file whose lines hold no timestamp (slambook's
+``pose.txt``: ``tx ty tz qx qy qz qw``) poses by index instead: pose ``k`` (0-based, in file
+order) belongs to the ``k``-th primary image (:attr:`Frame.index`: a folder's images in natural
+file order, a bag's in bag order); an image beyond the last pose is skipped with the reason, and
+poses beyond the last image are listed as dropped.
+
+**RGB-D folders.** :func:`rgbd_folder_roles` recognises a folder holding a colour sub-folder
+(``color/`` or ``rgb/``) and a ``depth/`` sub-folder of 16-bit depth images (PNG or PGM,
+``depth_scale_m`` metres per count: millimetres by default), matched by file stem (slambook's
+``joinMap``, RTAB-Map's ``data/rgbd``); such a folder has no CameraInfo: its camera model is
+given (``cameras``).
+
 **One pass, bounded memory.** The low-rate topics (poses, odometry, GNSS, IMU: kilobytes per
 minute) are read first, because a smoothed GNSS track and interpolation need both neighbours of
 every stamp; the images then stream once in bag order, with at most ``max_buffer`` images per
@@ -54,10 +66,10 @@ from agrivision.io.bags import (
 )
 from agrivision.io.detect import BAG_SUFFIXES
 from agrivision.io.episode import BAG_DIR
-from agrivision.io.masks import read_depth_png, read_gray, read_image, read_mask_png
+from agrivision.io.masks import DEPTH_PNG_SCALE_M, read_depth_png, read_gray, read_image, read_mask_png
 from agrivision.io.runs import MANIFEST_NAME, is_complete_run
 from agrivision.io.sync import DEFAULT_MAX_GAP_S, Trajectory, pose_at_ns, query_status
-from agrivision.io.trajectories import read_trajectory
+from agrivision.io.trajectories import POSE_COLUMNS, read_trajectory
 from agrivision.sources.poses import (
     TimeSource,
     gnss_base_track,
@@ -72,7 +84,10 @@ DEFAULT_MAX_IMAGE_OFFSET_S: float = SyncConfig.model_fields["max_image_offset_s"
 DEFAULT_MAX_BUFFER = 32
 #: A numeric file stem above this many seconds is a Unix stamp, not a frame number.
 MIN_STAMPED_NAME_S = 1e6
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".pgm")
+#: Colour sub-folders of an RGB-D folder (first found wins), and its depth sub-folder.
+RGBD_COLOUR_FOLDERS = ("color", "rgb")
+RGBD_DEPTH_FOLDER = "depth"
 #: How a folder image of each role is read (other roles: 8-bit RGB): class masks as uint8 ids,
 #: NIR as one band, depth as 16-bit millimetres (to float32 metres, NaN = no return).
 FOLDER_READERS: dict[str, Callable[[Path], NDArray[Any]]] = {
@@ -238,6 +253,8 @@ class FrameSource:
         max_gap_s: largest gap between the two readings around a stamp that is interpolated.
         max_image_offset_s: largest offset of a partner image from the primary image.
         fps: folder images without stamped names are ``index / fps`` seconds apart.
+        depth_scale_m: metres per count of a folder's 16-bit ``depth`` images (0.001: millimetres;
+            TUM RGB-D: 0.0002).
         time_source: match by ``header`` stamps or bag ``receive`` times.
         max_buffer: images held per role while waiting for partners.
 
@@ -253,7 +270,8 @@ class FrameSource:
                  pose: PoseSpec | None = None, odometry_topic: str | None = None,
                  imu_topic: str | None = None, max_gap_s: float = DEFAULT_MAX_GAP_S,
                  max_image_offset_s: float = DEFAULT_MAX_IMAGE_OFFSET_S, fps: float = 6.0,
-                 time_source: TimeSource = "header", max_buffer: int = DEFAULT_MAX_BUFFER) -> None:
+                 time_source: TimeSource = "header", max_buffer: int = DEFAULT_MAX_BUFFER,
+                 depth_scale_m: float = DEPTH_PNG_SCALE_M) -> None:
         if not roles:
             raise DataFormatError("frame source: expected at least one image role")
         if not max_gap_s >= 0 or not max_image_offset_s >= 0:
@@ -263,6 +281,8 @@ class FrameSource:
             raise SyncError(f"time_source: expected 'header' or 'receive', got '{time_source}'")
         if not fps > 0 or max_buffer < 1:
             raise SyncError(f"fps / max_buffer: expected > 0 and >= 1, got {fps}, {max_buffer}")
+        if not (np.isfinite(depth_scale_m) and depth_scale_m > 0):
+            raise SyncError(f"depth_scale_m: expected metres per depth count > 0, got {depth_scale_m}")
         if (Path(path) / MANIFEST_NAME).is_file() and not is_complete_run(path):
             raise DataFormatError(f"{path}: the episode or run is incomplete (its writer was interrupted); "
                                   "write it again with --overwrite")
@@ -280,6 +300,7 @@ class FrameSource:
         self.fps = float(fps)
         self.time_source: TimeSource = time_source
         self.max_buffer = max_buffer
+        self.depth_scale_m = float(depth_scale_m)
         self.skipped: list[SkippedFrame] = []
         self.dropped: list[DroppedReading] = []
         self.yielded = 0
@@ -287,10 +308,19 @@ class FrameSource:
         self.odometry: Trajectory | None = None
         self.attitude: Trajectory | None = None
         self._load_dropped: list[DroppedReading] = []
+        #: The trajectory file has no stamps: pose k is the k-th primary image's (module docstring).
+        self.pose_by_index = (self.pose_spec.trajectory_file is not None
+                              and not _has_stamps(self.pose_spec.trajectory_file))
         if self.kind == "folder":
             self._check_folder()
             if self.pose_spec.trajectory_file is not None:
                 self.trajectory = read_trajectory(self.pose_spec.trajectory_file)
+                extra = len(self.trajectory) - len(self._folder_files(self.primary))
+                if self.pose_by_index and extra > 0:
+                    self._load_dropped.append(DroppedReading(
+                        str(self.pose_spec.trajectory_file), None,
+                        f"{extra} poses without stamps beyond the {len(self.trajectory) - extra} images "
+                        "matched no image (pose k is image k)"))
             elif self.pose_spec.kind != "none":
                 raise SyncError(f"{self.path}: an image folder takes poses from a trajectory file only")
         else:
@@ -384,7 +414,11 @@ class FrameSource:
             if camera is not None and image.shape[:2] != (camera.height, camera.width):
                 raise SyncError(f"{role} image is {image.shape[1]}x{image.shape[0]} px but its camera "
                                 f"model is {camera.width}x{camera.height} px")
-        pose = self._interpolate(self.trajectory, stamp, self.pose_spec.kind)
+        pose: SE3 | None
+        if self.pose_by_index and self.trajectory is not None:
+            pose = self._pose_at_index(self.trajectory, index)
+        else:
+            pose = self._interpolate(self.trajectory, stamp, self.pose_spec.kind)
         odometry = self._interpolate(self.odometry, stamp, f"odometry '{self.odometry_topic}'")
         attitude = None
         if self.attitude is not None:
@@ -399,6 +433,13 @@ class FrameSource:
         return Frame(index, stamp, name, images, cameras, pose,
                      self.trajectory.frame_id if self.trajectory is not None else "", odometry, motion,
                      attitude, encodings)
+
+    def _pose_at_index(self, track: Trajectory, index: int) -> SE3:
+        """Pose ``index`` of a trajectory without stamps (pose k is the k-th primary image's)."""
+        if index >= len(track):
+            raise SyncError(f"no pose from {self.pose_spec.kind}: it has {len(track)} poses without stamps "
+                            f"(pose k is image k) and this is image {index + 1}")
+        return SE3.from_quat(track.positions[index], track.quats_xyzw[index])
 
     def _interpolate(self, track: Trajectory | None, stamp: int, what: str) -> SE3 | None:
         if track is None:
@@ -421,7 +462,8 @@ class FrameSource:
                         raise DataFormatError(f"no {role} image named {name}.* in "
                                               f"{self.path / self.roles[role]}")
                     p = files[role][name] if role != self.primary else path
-                    images[role] = FOLDER_READERS.get(role, read_image)(p)
+                    images[role] = (read_depth_png(p, self.depth_scale_m) if role == "depth"
+                                    else FOLDER_READERS.get(role, read_image)(p))
             except AgrivisionError as err:
                 yield SkippedFrame(index, stamp, name, " ".join(str(err).split()))
                 continue
@@ -490,6 +532,34 @@ class FrameSource:
                        encodings)
 
 
+def rgbd_folder_roles(path: str | os.PathLike[str]) -> dict[str, str] | None:
+    """``{"rgb": "color" | "rgb", "depth": "depth"}`` for an RGB-D folder (a colour and a
+    ``depth`` sub-folder, module docstring), else None (a bag, an episode, another folder)."""
+    p = Path(path)
+    if not p.is_dir() or source_kind(p) != "folder" or not (p / RGBD_DEPTH_FOLDER).is_dir():
+        return None
+    colour = next((c for c in RGBD_COLOUR_FOLDERS if (p / c).is_dir()), None)
+    return None if colour is None else {"rgb": colour, "depth": RGBD_DEPTH_FOLDER}
+
+
+def _has_stamps(path: str | os.PathLike[str]) -> bool:
+    """Whether a trajectory file stamps its poses: a CSV always does; a TUM / slambook text file
+    does unless its first pose line holds just the 7 pose numbers (``tx ty tz qx qy qz qw``).
+    A file that cannot be read counts as stamped (its reader then names the problem)."""
+    p = Path(path)
+    if p.suffix.lower() == ".csv":
+        return True
+    try:
+        with open(p, encoding="utf-8") as f:
+            for raw in f:
+                line = raw.strip()
+                if line and not line.startswith("#"):
+                    return len(line.split()) != POSE_COLUMNS
+    except (OSError, UnicodeDecodeError):
+        return True
+    return True
+
+
 def _natural_key(path: Path) -> tuple[Any, ...]:
     """``2.png`` before ``10.png``: digit runs compare as numbers."""
     return tuple(int(part) if part.isdigit() else part for part in re.split(r"(\d+)", path.name))
@@ -513,20 +583,22 @@ def _stamp_from_name(name: str, index: int, fps: float) -> int:
 def frame_source(path: str | os.PathLike[str], roles: Iterable[str], topics: TopicsConfig,
                  sync: SyncConfig, *, cameras: Mapping[str, PinholeCamera] | None = None,
                  camera_info_roles: Iterable[str] = (), pose: PoseSpec | None = None,
-                 odometry: bool = False, imu: bool = False, fps: float = 6.0) -> FrameSource:
+                 odometry: bool = False, imu: bool = False, fps: float = 6.0,
+                 depth_scale_m: float = DEPTH_PNG_SCALE_M) -> FrameSource:
     """A :class:`FrameSource` whose roles, topics and matching rule come from the configuration.
 
     For a bag or an episode each role reads ``topics.<role>``; for a folder the first role is the
     folder itself and the others sub-folders named like the role. ``camera_info_roles`` read the
     configured CameraInfo topic (``topics.right_camera_info`` for the ``right`` role; unless
-    ``cameras`` gives that role's model).
+    ``cameras`` gives that role's model). ``depth_scale_m``: metres per count of a folder's depth
+    images.
     """
     roles = list(roles)
     cameras = dict(cameras or {})
     if source_kind(path) == "folder":
         mapping = {role: "." if k == 0 else role for k, role in enumerate(roles)}
         return FrameSource(path, mapping, cameras=cameras, pose=pose, max_gap_s=sync.max_gap_s,
-                           max_image_offset_s=sync.max_image_offset_s, fps=fps)
+                           max_image_offset_s=sync.max_image_offset_s, fps=fps, depth_scale_m=depth_scale_m)
     return FrameSource(path, {role: getattr(topics, role) for role in roles},
                        camera_info={r: topics.right_camera_info if r == "right" else topics.camera_info
                                     for r in camera_info_roles if r not in cameras},
@@ -536,4 +608,4 @@ def frame_source(path: str | os.PathLike[str], roles: Iterable[str], topics: Top
 
 
 __all__ = ["DEFAULT_MAX_IMAGE_OFFSET_S", "frame_source", "DroppedReading", "Frame", "FrameSource", "PoseSpec",
-           "SkippedFrame", "source_kind"]
+           "RGBD_COLOUR_FOLDERS", "RGBD_DEPTH_FOLDER", "SkippedFrame", "rgbd_folder_roles", "source_kind"]
