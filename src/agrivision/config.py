@@ -708,12 +708,12 @@ class OdometryConfig(StageConfig):
         0.25, ge=0.0, le=1.0, description="a smaller share of the matches as inliers: lost (chosen on the "
                                           "slambook pairs: the wrong pose had 13 %, the right ones >= 50 %)")
     max_depth_m: float = Field(10.0, gt=0.0, description="features with farther depth are not used (m)")
-    depth_window_px: int = Field(1, ge=1, description="keypoints whose depth varies by more than "
-                                                      "max_depth_step in this square window are not used "
-                                                      "(1 = no check)")
-    max_depth_step: float = Field(0.05, gt=0.0, description="largest depth range in that window, as a share "
-                                                            "of the nearest depth")
     refine: bool = Field(False, description="refine with Open3D's dense RGB-D odometry")
+    depth_residuals: bool = Field(False, description="refine the PnP pose with the source frame's depth too "
+                                                     "(3-D residuals; pins translation when the camera turns)")
+    reprojection_sigma_px: float = Field(1.0, gt=0.0, description="reprojection noise of that refinement (px)")
+    depth_noise: float = Field(0.0015, gt=0.0, description="its depth noise: sigma = depth_noise * z^2 (m; "
+                                                           "Kinect v1 about 1.5 mm at 1 m)")
     seed: int = Field(0, ge=0, description="seed of OpenCV's RANSAC")
 
 
@@ -736,13 +736,9 @@ class SlamConfig(StageConfig):
                                                           "(0 = no loop closure)")
     loop_min_inliers: int = Field(60, ge=4, description="PnP inliers a loop closure needs (stricter than "
                                                         "odometry's min_inliers)")
-    information: Literal["points", "reprojection"] = Field(
-        "reprojection", description="edge information matrices: 'points' = [-p_x | I]^T [-p_x | I] summed "
-                                    "over the inliers' 3-D points (Open3D's ICP convention), 'reprojection' "
-                                    "= the PnP pose's Fisher information from the inliers' reprojections")
-    reprojection_sigma_px: float = Field(1.0, gt=0.0, description="reprojection noise of 'reprojection' "
-                                                                  "information (px)")
-    information_scale: float = Field(1.0, gt=0.0, description="factor on the edges' information matrices")
+    information_scale: float = Field(
+        1.0, gt=0.0, description="factor on the edges' information matrices ([-p_x | I]^T [-p_x | I] summed "
+                                 "over the inliers' 3-D points, Open3D's convention)")
     lost_information: float = Field(
         1.0, gt=0.0, description="information (identity times this) of an edge from the motion hint or "
                                  "the constant-velocity guess when visual odometry is lost")

@@ -147,9 +147,6 @@ REAL_DATA_EXPERIMENTS = {
     "middlebury": ("middlebury", "middlebury_aloe", "images/Aloe/view1.png, view5.png, disp1.png",
                    "SGBM disparity on the Middlebury 2006 Aloe plant pair vs its ground truth "
                    "(Baweja et al. 2017)."),
-    "rgbd-odometry": ("rgbd_odometry", "slambook_rgbd", "ch5/joinMap/pose.txt, color/, depth/",
-                      "RGB-D odometry (ORB + PnP) on slambook's real Kinect frames vs their poses "
-                      "(Matsuzaki et al. 2018)."),
     "cwfid": ("cwfid", "cwfid", "images/, masks/",
               "Vegetation IoU of NDVI and NIR segmentation on CWFID's red + NIR carrot images."),
 }
@@ -182,6 +179,34 @@ def _register_real_data(name: str, module: str, folder: str, holds: str, help_te
 
 for _name, (_module, _folder, _holds, _help) in REAL_DATA_EXPERIMENTS.items():
     _register_real_data(_name, _module, _folder, _holds, _help)
+
+
+@experiment_app.command("rgbd-odometry")
+def experiment_rgbd_odometry(
+    out: OutOption,
+    data: DatasetOption = None,
+    data_dir: Annotated[Path | None, typer.Option(
+        "--data-dir", help="Datasets root with tum_fr1_rpy/ and sevenscenes_redkitchen/ (default: "
+                           "../shared/datasets or $AGRIVISION_DATASETS); absent ones are skipped.")] = None,
+    frames: Annotated[int | None, typer.Option(help="Only the first N frames of each sequence (default: all, "
+                                                    "100 TUM and 300 7-Scenes frames).")] = None,
+    quiet: QuietOption = False,
+) -> None:
+    """RGB-D odometry (ORB + PnP) on slambook's real Kinect pairs vs their poses, and RGB-D SLAM
+    (feature odometry + pose graph) vs Open3D's chained RGB-D odometry on TUM fr1_rpy and 7-Scenes
+    redkitchen: ATE, RPE, speed (Matsuzaki et al. 2018).
+
+    Data: the slambook_rgbd folder (ch5/joinMap/pose.txt, color/, depth/) of ../shared/datasets or
+    $AGRIVISION_DATASETS, or --data; the sequences from the same datasets root, or --data-dir.
+    """
+    from agrivision.demo import default_datasets_root
+    from agrivision.experiments.rgbd_odometry import run
+
+    slambook = data if data is not None else default_datasets_root() / "slambook_rgbd"
+    if not slambook.is_dir():
+        raise ConfigError(f"{slambook}: slambook_rgbd folder not found (use --data)")
+    datasets = data_dir if data_dir is not None else default_datasets_root()
+    _echo_lines(run(slambook, out, datasets_dir=datasets, frames=frames), quiet)
 
 
 # --------------------------------------------------------------------------- demo

@@ -118,7 +118,8 @@ def _rotation_deg(rotation: FloatArray) -> float:
     return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
 
 
-def relative_pose_error(estimate: Sequence[SE3], reference: Sequence[SE3], delta: int = 1) -> tuple[float, float]:
+def relative_pose_error(estimate: Sequence[SE3], reference: Sequence[SE3],
+                        delta: int = 1) -> tuple[float, float]:
     """Relative pose error over ``delta`` frames: translation RMSE (m) and rotation RMSE (deg).
 
     Args:

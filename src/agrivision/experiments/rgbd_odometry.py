@@ -13,7 +13,9 @@
   scored by ATE (after a rigid alignment) and RPE against the reference poses. TUM's
   freiburg1 colour images are distorted (k1 = 0.26): colour and the depth registered to it
   are undistorted with TUM's published coefficients (depth by nearest neighbour), so both
-  methods see ideal pinhole images. Reference poses are associated by the nearest stamp within
+  methods see ideal pinhole images. Where the depth is registered to the colour image (TUM, not
+  7-Scenes) the PnP pose is also fitted to the source frame's 3-D points
+  (``OdometryConfig.depth_residuals``). Reference poses are associated by the nearest stamp within
   0.02 s (TUM's rule); 7-Scenes' pose files are per frame. Mapping speed: every frame's depth
   points, placed by the reference pose, integrated into a 0.2 m :class:`LabelVoxelMap`.
 """
@@ -97,6 +99,10 @@ class RgbdSequence:
         reference: per frame, the reference ``T_world_camera`` (None: no pose near its stamp).
         depth_scale_m: metres per depth count.
         raw_camera: the camera of the files (with distortion, where :meth:`load` removes it).
+        registered: whether the depth is registered to the colour image (TUM: yes, by the
+            Kinect driver; 7-Scenes: no, SOURCE.md), i.e. whether the depth under a colour
+            keypoint belongs to it: then the odometry also fits the source frame's 3-D points
+            (``OdometryConfig.depth_residuals``).
     """
 
     name: str
@@ -107,6 +113,7 @@ class RgbdSequence:
     reference: list[SE3 | None]
     depth_scale_m: float
     raw_camera: PinholeCamera
+    registered: bool
 
     def __len__(self) -> int:
         return len(self.rgb_paths)
@@ -120,9 +127,10 @@ class RgbdSequence:
         self.raw_camera.check_image(rgb, str(self.rgb_paths[k]))
         self.raw_camera.check_image(depth, str(self.depth_paths[k]))
         if self.raw_camera.has_distortion:
-            maps = _undistort_maps(self.raw_camera)
-            rgb = cv2.remap(rgb, *maps, cv2.INTER_LINEAR)
-            depth = cv2.remap(depth, *maps, cv2.INTER_NEAREST, borderValue=float("nan"))
+            map_u, map_v = _undistort_maps(self.raw_camera)
+            rgb = np.asarray(cv2.remap(rgb, map_u, map_v, cv2.INTER_LINEAR), dtype=np.uint8)
+            depth = np.asarray(cv2.remap(depth, map_u, map_v, cv2.INTER_NEAREST, borderValue=float("nan")),
+                               dtype=np.float32)
         return rgb, depth.astype(np.float32)
 
 
@@ -131,8 +139,9 @@ _MAPS: dict[PinholeCamera, tuple[NDArray[np.float32], NDArray[np.float32]]] = {}
 
 def _undistort_maps(camera: PinholeCamera) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
     if camera not in _MAPS:
-        _MAPS[camera] = cv2.initUndistortRectifyMap(camera.K, camera.dist_coeffs, None, camera.K,
-                                                    camera.size, cv2.CV_32FC1)
+        map_u, map_v = cv2.initUndistortRectifyMap(camera.K, camera.dist_coeffs, None, camera.K, camera.size,
+                                                   cv2.CV_32FC1)
+        _MAPS[camera] = (np.asarray(map_u, dtype=np.float32), np.asarray(map_v, dtype=np.float32))
     return _MAPS[camera]
 
 
@@ -161,7 +170,8 @@ def tum_sequence(folder: Path, frames: int | None = None) -> RgbdSequence:
         raise DataFormatError(f"{assoc}: none of the listed image pairs is in {folder}")
     truth = read_tum(folder / "groundtruth.txt")
     return RgbdSequence(folder.name, TUM_FR1_PINHOLE, rgb_paths, depth_paths, stamps,
-                        nearest_poses(truth, stamps, TUM_MAX_STAMP_GAP_S), TUM_DEPTH_SCALE_M, TUM_FR1_CAMERA)
+                        nearest_poses(truth, stamps, TUM_MAX_STAMP_GAP_S), TUM_DEPTH_SCALE_M, TUM_FR1_CAMERA,
+                        registered=True)
 
 
 def nearest_poses(truth: Trajectory, stamps_ns: list[int], max_gap_s: float) -> list[SE3 | None]:
@@ -188,7 +198,8 @@ def sevenscenes_sequence(folder: Path, frames: int | None = None) -> RgbdSequenc
     if k.shape != (3, 3):
         raise DataFormatError(f"{intrinsics}: expected a 3 x 3 matrix, got shape {k.shape}")
     camera = PinholeCamera.from_matrix(k, 640, 480)
-    rgb_paths, depth_paths, reference = [], [], []
+    rgb_paths, depth_paths = [], []
+    reference: list[SE3 | None] = []
     n = 0
     while (folder / f"frame-{n:06d}.color.jpg").is_file() and (frames is None or n < frames):
         stem = folder / f"frame-{n:06d}"
@@ -210,7 +221,8 @@ def sevenscenes_sequence(folder: Path, frames: int | None = None) -> RgbdSequenc
     if not rgb_paths:
         raise DataFormatError(f"{folder}: no frame-000000.color.jpg")
     return RgbdSequence(folder.name, camera, rgb_paths, depth_paths,
-                        [i * SEVENSCENES_FRAME_NS for i in range(n)], reference, 1e-3, camera)
+                        [i * SEVENSCENES_FRAME_NS for i in range(n)], reference, 1e-3, camera,
+                        registered=False)
 
 
 def load_sequence(folder: Path, frames: int | None = None) -> RgbdSequence:
@@ -220,12 +232,14 @@ def load_sequence(folder: Path, frames: int | None = None) -> RgbdSequence:
     return sevenscenes_sequence(folder, frames)
 
 
-def score_sequence(sequence: RgbdSequence, config: AgrivisionConfig) -> tuple[dict[str, object], dict[str, list[SE3]]]:
+def score_sequence(sequence: RgbdSequence, config: AgrivisionConfig
+                   ) -> tuple[dict[str, object], dict[str, list[SE3]]]:
     """Our SLAM and Open3D's chained odometry on ``sequence`` against its reference poses, and
     the mapping speed; returns the metrics and the trajectories (``ours``, ``ours_odometry``,
     ``open3d``, ``reference`` on the frames with a reference pose)."""
     n = len(sequence)
-    slam = RgbdSlam(config.slam, config.odometry)
+    odometry = config.odometry.model_copy(update={"depth_residuals": sequence.registered})
+    slam = RgbdSlam(config.slam, odometry)
     ours_s = 0.0
     for k in range(n):
         rgb, depth = sequence.load(k)
@@ -252,14 +266,13 @@ def score_sequence(sequence: RgbdSequence, config: AgrivisionConfig) -> tuple[di
     open3d_s = time.perf_counter() - start - load_s
 
     keep = [k for k in range(n) if sequence.reference[k] is not None]
-    reference = [sequence.reference[k] for k in keep]
-    assert all(r is not None for r in reference)
-    ref: list[SE3] = [r for r in reference if r is not None]
+    ref = [r for r in sequence.reference if r is not None]
     ref_xyz = np.array([r.translation for r in ref])
     tracks = {"ours": [ours[k] for k in keep], "ours_odometry": [front[k] for k in keep],
               "open3d": [baseline[k] for k in keep], "reference": ref}
     metrics: dict[str, object] = {
-        "frames": n, "frames_with_reference": len(keep), "posed": int(sum(slam.tracked())), "lost": slam.lost,
+        "frames": n, "frames_with_reference": len(keep), "depth_residuals": sequence.registered,
+        "posed": int(sum(slam.tracked())), "lost": slam.lost,
         "keyframes": slam.keyframes, "loop_closures": slam.loop_closures, "open3d_failed": failed,
         "reference_path_length_m": path_length(ref_xyz),
         "seconds_per_frame": ours_s / n, "open3d_seconds_per_frame": open3d_s / n,
@@ -320,13 +333,13 @@ def run(data_dir: str | Path, out: str | Path, datasets_dir: str | Path | None =
         raise DataFormatError(f"{data}: expected slambook's pose.txt, color/ and depth/ (ch5/joinMap)")
     poses = load_poses(folder)
     config = AgrivisionConfig()
-    frames = [load_frame(folder, k) for k in range(len(poses))]
+    images = [load_frame(folder, k) for k in range(len(poses))]
     metrics: dict[str, object] = {"pairs": len(poses) - 1}
     for name, odo in (("pnp", config.odometry),
                       ("pnp_dense", OdometryConfig(**{**config.odometry.model_dump(), "refine": True}))):
         per_pair: dict[str, dict[str, float | int | bool]] = {}
         for k in range(len(poses) - 1):
-            (rgb_t, d_t), (rgb_s, d_s) = frames[k], frames[k + 1]
+            (rgb_t, d_t), (rgb_s, d_s) = images[k], images[k + 1]
             result = rgbd_odometry(rgb_s, d_s, rgb_t, d_t, SLAMBOOK_CAMERA, odo)
             reference = poses[k].inverse() @ poses[k + 1]
             row: dict[str, float | int | bool] = {"ok": result.ok, "matches": result.matches,
@@ -356,7 +369,8 @@ def run(data_dir: str | Path, out: str | Path, datasets_dir: str | Path | None =
             mapping = scores["mapping"]
             assert isinstance(mapping, dict)
             yield (f"{name}: {scores['frames']} frames ({scores['lost']} lost, {scores['loop_closures']} loop "
-                   f"closures): ATE {_cm(scores['ate_rmse_m'])} (front end {_cm(scores['odometry_ate_rmse_m'])}), "
+                   f"closures): ATE {_cm(scores['ate_rmse_m'])} "
+                   f"(front end {_cm(scores['odometry_ate_rmse_m'])}), "
                    f"Open3D chained {_cm(scores['open3d_ate_rmse_m'])}; "
                    f"{scores['seconds_per_frame']:.3f} s/frame vs {scores['open3d_seconds_per_frame']:.3f}; "
                    f"mapping {mapping['points_per_second'] / 1e6:.2f} M points/s")

@@ -58,6 +58,7 @@ from agrivision.mapping.runner import (
     SemanticMap,
     path_length_m,
 )
+from agrivision.mapping.slam import RgbdSlam  # noqa: F401  (imported with the config it reads)
 from agrivision.mapping.traversal import traversed_voxels
 from agrivision.mapping.voxels import key_index
 from agrivision.sim.greenhouse import GreenhouseSpec
@@ -143,25 +144,29 @@ def run(out: str | Path, quick: bool = False, seed: int = 0, size: str | None = 
     episodes = out / "episodes"
     started = time.perf_counter()
     test = episodes / f"test_{seed}"
-    summary = simulate_greenhouse(spec, test, seed=seed, overwrite=True)
-    yield (f"test drive: {summary.frames} frames, {summary.distance_m:.1f} m "
-           f"({summary.render_s_per_frame:.2f} s/frame)")
+    kept = kept_drive(test, spec, seed)
+    if not kept:
+        simulate_greenhouse(spec, test, seed=seed, overwrite=True)
+    frames, distance = drive_length(test)
+    yield f"test drive: {frames} frames, {distance:.1f} m" + (" (kept from an earlier run)" if kept else "")
     train_dirs = []
     for k in range(sizes["train_drives"]):
         folder = episodes / f"train_{k}"
-        simulate_greenhouse(spec, folder, seed=TRAIN_SEED_BASE + 10 * seed + k, overwrite=True,
-                            training_images=True)
+        train_seed = TRAIN_SEED_BASE + 10 * seed + k
+        if not kept_drive(folder, spec, train_seed):
+            kept = False
+            simulate_greenhouse(spec, folder, seed=train_seed, overwrite=True, training_images=True)
         train_dirs.append(folder)
     yield f"{len(train_dirs)} training drives in {time.perf_counter() - started:.0f} s"
-    checkpoint, train_metrics = train_segmenter(out / "segmenter", train_dirs, sizes, seed)
-    yield f"segmenter trained: {checkpoint} (val loss {train_metrics['best_val_loss']:.3f})"
+    checkpoint, train_metrics = train_segmenter(out / "segmenter", train_dirs, sizes, seed, keep=kept)
+    yield f"segmenter: {checkpoint} (val loss {train_metrics['best_val_loss']:.3f})"
 
     config = AgrivisionConfig()
     from agrivision.learn.segmenter import load_segmenter
 
     segmenter = load_segmenter(checkpoint)
-    metrics: dict[str, Any] = {"quick": quick, "size": size, "seed": seed, "frames": summary.frames,
-                               "distance_m": summary.distance_m, "train": train_metrics,
+    metrics: dict[str, Any] = {"quick": quick, "size": size, "seed": seed, "frames": frames,
+                               "distance_m": distance, "train": train_metrics,
                                "segmentation": score_segmentation(segmenter, test)}
     truth_keys, truth_class = read_truth_voxels(test)
     true_poses = true_base_poses(test)
@@ -205,11 +210,32 @@ def run(out: str | Path, quick: bool = False, seed: int = 0, size: str | None = 
            f"wrote {out / 'metrics.json'}")
 
 
-def train_segmenter(out: Path, drives: list[Path], sizes: dict[str, Any], seed: int
+def kept_drive(folder: Path, spec: GreenhouseDriveSpec, seed: int) -> bool:
+    """Whether ``folder`` holds a complete drive of ``spec`` and ``seed`` from an earlier run
+    (rendering takes minutes: a rerun keeps it)."""
+    import yaml
+
+    from agrivision.io.runs import is_complete_run
+
+    if not (is_complete_run(folder) and (folder / layout.SCENE_FILE).is_file()):
+        return False
+    scene = yaml.safe_load((folder / layout.SCENE_FILE).read_text())
+    return bool(scene.get("seed") == seed and scene.get("spec") == spec.model_dump(mode="json"))
+
+
+def drive_length(episode: Path) -> tuple[int, float]:
+    """Frames and distance (m) of a drive, from its true trajectory."""
+    poses = true_base_poses(episode)
+    return len(poses), path_length_m(poses)
+
+
+def train_segmenter(out: Path, drives: list[Path], sizes: dict[str, Any], seed: int, keep: bool = False
                     ) -> tuple[Path, dict[str, Any]]:
     """Train the greenhouse segmentation network on every :data:`TRAIN_EVERY`-th image of the
     training drives (the images and class masks ``agrivision sim greenhouse --training-images``
-    writes); the same training ``agrivision train`` runs."""
+    writes); the same training ``agrivision train`` runs. With ``keep``, a network an earlier run
+    trained with the same config on the same (kept) drives is used again."""
+    import json
     import shutil
 
     from torch.utils.data import ConcatDataset
@@ -220,6 +246,11 @@ def train_segmenter(out: Path, drives: list[Path], sizes: dict[str, Any], seed: 
     cfg = TrainConfig(model="tiny-unet", num_classes=len(LABEL_NAMES), class_names=LABEL_NAMES,
                       input_size=sizes["input_size"], output_size=sizes["input_size"], optimizer="adam",
                       epochs=sizes["epochs"], patience=3, seed=seed, batch_size=8)
+    meta_path = out / "experiment_training.json"
+    if keep and meta_path.is_file() and (out / "best.pt").is_file():
+        meta = json.loads(meta_path.read_text())
+        if meta.get("config") == cfg.model_dump(mode="json") and meta.get("drives") == [d.name for d in drives]:
+            return out / "best.pt", {**meta["metrics"], "kept": True}
     sets = []
     for drive in drives:
         subset = drive / "train_subset"
@@ -238,9 +269,11 @@ def train_segmenter(out: Path, drives: list[Path], sizes: dict[str, Any], seed: 
     result = train(cfg, train_ds, val_ds, out)
     if result.best_path is None:
         raise AgrivisionError(f"{out}: training wrote no checkpoint")
-    return result.best_path, {"images": len(dataset), "epochs": len(result.history),
-                              "best_epoch": result.best_epoch, "best_val_loss": result.best_val_loss,
-                              "seconds": time.perf_counter() - tic, "model": cfg.model}
+    metrics = {"images": len(dataset), "epochs": len(result.history), "best_epoch": result.best_epoch,
+               "best_val_loss": result.best_val_loss, "seconds": time.perf_counter() - tic, "model": cfg.model}
+    meta_path.write_text(json.dumps({"config": cfg.model_dump(mode="json"), "drives": [d.name for d in drives],
+                                     "metrics": metrics}))
+    return result.best_path, metrics
 
 
 def score_segmentation(segmenter: Any, episode: Path, every: int = 10) -> dict[str, Any]:

@@ -103,23 +103,13 @@ def frame_features(rgb: NDArray[np.uint8], depth: NDArray[np.float32], camera: P
         raise DataFormatError(f"{name} depth: expected an (H, W) image of the RGB image's size "
                               f"{rgb_arr.shape[:2]}, got {depth_arr.shape}")
     camera.check_image(rgb_arr, f"{name} rgb")
-    keypoints, descriptors = cv2.ORB.create(config.features).detectAndCompute(_grey(rgb_arr, f"{name} rgb"), None)
+    grey = _grey(rgb_arr, f"{name} rgb")
+    keypoints, descriptors = cv2.ORB.create(config.features).detectAndCompute(grey, None)
     if descriptors is None or not keypoints:
         return FrameFeatures(np.zeros((0, 2)), np.zeros((0, 32), np.uint8), np.zeros((0, 3)),
                              np.zeros(0, bool), camera.size)
     uv = np.array([k.pt for k in keypoints], dtype=np.float64)
-    d = depth_arr.astype(np.float64, copy=False)
-    if config.depth_window_px > 1:
-        # Corners on a silhouette: the rounded pixel under the keypoint may see the occluding
-        # surface or what lies behind it, which biases the motion (farther points: longer
-        # steps). Keypoints whose window spans a depth step are not used.
-        valid_d = np.isfinite(d) & (d > 0)
-        kernel = np.ones((config.depth_window_px, config.depth_window_px), np.uint8)
-        near = cv2.erode(np.where(valid_d, d, np.inf).astype(np.float32), kernel, borderType=cv2.BORDER_REPLICATE)
-        far = cv2.dilate(np.where(valid_d, d, 0).astype(np.float32), kernel, borderType=cv2.BORDER_REPLICATE)
-        with np.errstate(invalid="ignore"):
-            d = np.where(far - near <= config.max_depth_step * near, d, np.nan)
-    values, inside = sample_pixels(d, uv)
+    values, inside = sample_pixels(depth_arr.astype(np.float64, copy=False), uv)
     z = np.full(len(uv), np.nan)
     z[inside] = values
     with np.errstate(invalid="ignore"):
@@ -135,7 +125,9 @@ def match_frames(source: FrameFeatures, target: FrameFeatures, camera: PinholeCa
     """Motion from the target frame to the source frame's camera, from their features.
 
     The target's matched features with valid depth are the 3-D points, the source's keypoints
-    their images: PnP RANSAC gives the source camera in the target frame.
+    their images: PnP RANSAC gives the source camera in the target frame. With
+    ``config.depth_residuals`` the pose is then refined with the source's depth as well
+    (:func:`refine_with_depth`).
 
     Args:
         source, target: :func:`frame_features` of the two frames (same camera).
@@ -167,8 +159,70 @@ def match_frames(source: FrameFeatures, target: FrameFeatures, camera: PinholeCa
         return OdometryResult(None, n, count)
     # PnP gives the target frame's points in the source camera: invert for source -> target.
     rotation = np.asarray(cv2.Rodrigues(rvec)[0], dtype=np.float64)
-    source_to_target = SE3(rotation, np.asarray(tvec, dtype=np.float64).reshape(3)).inverse()
-    return OdometryResult(source_to_target, n, count, object_points[np.asarray(inliers).reshape(-1)])
+    target_to_source = SE3(rotation, np.asarray(tvec, dtype=np.float64).reshape(3))
+    keep = np.asarray(inliers).reshape(-1)
+    if config.depth_residuals:
+        target_to_source = refine_with_depth(target_to_source, object_points[keep], image_points[keep],
+                                             source.points[train[valid]][keep], camera, config)
+    return OdometryResult(target_to_source.inverse(), n, count, object_points[keep])
+
+
+def refine_with_depth(target_to_source: SE3, target_points: NDArray[np.float64],
+                      source_uv: NDArray[np.float64], source_points: NDArray[np.float64],
+                      camera: PinholeCamera, config: OdometryConfig, iterations: int = 10) -> SE3:
+    """Refine a PnP pose with the source frame's depth as well.
+
+    PnP fits only the target's 3-D points to the source's pixels, which leaves rotation and
+    translation trading off against each other when the camera mostly turns (a 1 deg error
+    moves a point 1 m away as much as 1.7 cm of translation does). Here the inliers' source
+    3-D points (where the source has depth) pin the translation: Gauss-Newton on the
+    reprojection residuals (``reprojection_sigma_px``) and the 3-D residuals ``P p_t - p_s``
+    (sigma ``depth_noise * z^2``, Kinect-like, with a floor of one pixel's footprint), with
+    Huber weights at 2 sigma.
+
+    Args:
+        target_to_source: the PnP pose ``P`` (target points into the source camera).
+        target_points: ``(K, 3)`` inliers' points in the target frame (m).
+        source_uv: ``(K, 2)`` their source pixels.
+        source_points: ``(K, 3)`` their source-frame points from the source depth (NaN: none).
+        camera: the camera of both frames.
+        config: ``reprojection_sigma_px`` and ``depth_noise``.
+    """
+    rotation, translation = target_to_source.rotation.copy(), target_to_source.translation.copy()
+    has_depth = np.all(np.isfinite(source_points), axis=1)
+    p_s = source_points[has_depth]
+    z_s = p_s[:, 2]
+    sigma_3d = np.maximum(config.depth_noise * z_s**2, z_s / camera.fx * config.reprojection_sigma_px)
+    for _ in range(iterations):
+        q = target_points @ rotation.T + translation
+        x, y, z = q[:, 0], q[:, 1], q[:, 2]
+        if np.any(z <= 1e-6):
+            return target_to_source
+        # Left perturbation exp(d) P, d = [w, v]: q -> q + w x q + v.
+        dq = np.zeros((len(q), 3, 6))
+        dq[:, 0, 1], dq[:, 0, 2] = z, -y
+        dq[:, 1, 0], dq[:, 1, 2] = -z, x
+        dq[:, 2, 0], dq[:, 2, 1] = y, -x
+        dq[:, :, 3:] = np.eye(3)
+        proj = np.zeros((len(q), 2, 3))
+        proj[:, 0, 0], proj[:, 0, 2] = camera.fx / z, -camera.fx * x / z**2
+        proj[:, 1, 1], proj[:, 1, 2] = camera.fy / z, -camera.fy * y / z**2
+        r2 = (np.stack([camera.fx * x / z + camera.cx, camera.fy * y / z + camera.cy], 1) - source_uv)
+        r2 /= config.reprojection_sigma_px
+        j2 = proj @ dq / config.reprojection_sigma_px
+        r3 = (q[has_depth] - p_s) / sigma_3d[:, None]
+        j3 = dq[has_depth] / sigma_3d[:, None, None]
+        residuals = np.concatenate([r2.reshape(-1), r3.reshape(-1)])
+        jac = np.concatenate([j2.reshape(-1, 6), j3.reshape(-1, 6)])
+        w = np.minimum(1.0, 2.0 / np.maximum(np.abs(residuals), 1e-12))  # Huber at 2 sigma
+        weighted = jac * w[:, None]
+        step = np.linalg.solve(weighted.T @ jac + 1e-9 * np.eye(6), -weighted.T @ residuals)
+        turn = np.asarray(cv2.Rodrigues(step[:3])[0], dtype=np.float64)
+        rotation, translation = turn @ rotation, turn @ translation + step[3:]
+        if np.linalg.norm(step) < 1e-8:
+            break
+    u, _, vt = np.linalg.svd(rotation)
+    return SE3(u @ vt, translation)
 
 
 def rgbd_odometry(source_rgb: NDArray[np.uint8], source_depth: NDArray[np.float32],
@@ -199,8 +253,9 @@ def rgbd_odometry(source_rgb: NDArray[np.uint8], source_depth: NDArray[np.float3
     return result
 
 
-def dense_refine(source_rgb: NDArray[np.uint8], source_depth: NDArray[np.float32], target_rgb: NDArray[np.uint8],
-                 target_depth: NDArray[np.float32], camera: PinholeCamera, init: SE3, max_depth_m: float) -> SE3:
+def dense_refine(source_rgb: NDArray[np.uint8], source_depth: NDArray[np.float32],
+                 target_rgb: NDArray[np.uint8], target_depth: NDArray[np.float32], camera: PinholeCamera,
+                 init: SE3, max_depth_m: float) -> SE3:
     """Open3D's multi-scale hybrid (photometric + geometric) RGB-D odometry started from
     ``init`` (source -> target); returns the refined source -> target motion."""
     import open3d as o3d
@@ -221,4 +276,5 @@ def dense_refine(source_rgb: NDArray[np.uint8], source_depth: NDArray[np.float32
     return SE3(t[:3, :3], t[:3, 3])
 
 
-__all__ = ["FrameFeatures", "OdometryResult", "dense_refine", "frame_features", "match_frames", "rgbd_odometry"]
+__all__ = ["FrameFeatures", "OdometryResult", "dense_refine", "frame_features", "match_frames",
+           "refine_with_depth", "rgbd_odometry"]

@@ -8,15 +8,19 @@ frame at a time (:class:`RgbdSlam`):
   (:func:`~agrivision.mapping.odometry.frame_features`) and matched with the current keyframe
   by PnP RANSAC (:func:`~agrivision.mapping.odometry.match_frames`; optionally refined by
   Open3D's dense RGB-D odometry, for which the keyframe's images are kept); when that fails,
-  with the previous frame. When both fail the frame is *lost*: its motion is the wheel
-  odometry motion given as ``motion_hint`` or, without one, the previous frame's motion again
-  (constant velocity), on a weak edge.
+  with the previous frame, and after a gap of lost frames with the last keyframe that was
+  tracked. When all fail the frame is *lost*: its motion is the wheel odometry motion given
+  as ``motion_hint`` or, without one, the previous frame's motion again (constant velocity),
+  on a weak edge (``lost_information``).
 * **Keyframes** every ``keyframe_every`` frames, or sooner once the camera moved or turned
   far enough from its keyframe, its inliers drop, or it was lost. Only keyframes' features are
   stored (no images), which bounds memory on long drives.
 * **Loop closures.** Each new keyframe is matched with the earlier keyframes within
   ``loop_radius_m`` and ``loop_max_angle_deg`` of its estimate and at least ``loop_min_gap``
-  keyframes back (nearest first), accepted with ``loop_min_inliers`` PnP inliers.
+  keyframes back (nearest first, at most ``loop_max_candidates``), accepted with
+  ``loop_min_inliers`` PnP inliers. Candidates come from the pose estimate only (no
+  appearance search such as RTAB-Map's bag of words): a drift beyond ``loop_radius_m`` is not
+  closed.
 * **Back end** (:meth:`RgbdSlam.finish`): Open3D's pose graph (keyframe nodes; odometry edges
   certain, loop closures uncertain so that its line process can prune wrong ones), optimised
   with Levenberg-Marquardt; every frame is re-anchored to its keyframe's optimised pose.
@@ -67,26 +71,6 @@ def edge_information(points: FloatArray, scale: float = 1.0) -> FloatArray:
     return scale * np.einsum("kri,krj->ij", jac, jac)
 
 
-def reprojection_information(points: FloatArray, camera: PinholeCamera, sigma_px: float = 1.0) -> FloatArray:
-    """``(6, 6)`` Fisher information of a PnP pose from its inliers: ``sum_k J_k^T J_k / sigma^2``,
-    ``J_k`` the ``(2, 6)`` derivative of inlier ``k``'s projection in the source camera (``(K, 3)``
-    ``points`` in that camera's frame, m) with respect to Open3D's edge perturbation
-    ``[alpha beta gamma a b c]`` (right-multiplied on ``T_target_source``)."""
-    q = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    x, y, z = q[:, 0], q[:, 1], q[:, 2]
-    proj = np.zeros((len(q), 2, 3))
-    proj[:, 0, 0], proj[:, 0, 2] = camera.fx / z, -camera.fx * x / z**2
-    proj[:, 1, 1], proj[:, 1, 2] = camera.fy / z, -camera.fy * y / z**2
-    # T_target_source exp(d) moves a source-frame point q to q - w x q - v = q + [q]x w - v.
-    dq = np.zeros((len(q), 3, 6))
-    dq[:, 0, 1], dq[:, 0, 2] = -z, y
-    dq[:, 1, 0], dq[:, 1, 2] = z, -x
-    dq[:, 2, 0], dq[:, 2, 1] = -y, x
-    dq[:, :, 3:] = -np.eye(3)
-    jac = proj @ dq
-    return np.einsum("kri,krj->ij", jac, jac) / sigma_px**2
-
-
 @dataclass(frozen=True)
 class _Keyframe:
     frame: int
@@ -101,6 +85,11 @@ class _Edge:
     source_to_target: SE3
     information: FloatArray
     loop: bool
+
+
+#: A frame matched with a keyframe: its index, ``T_keyframe_camera``, the PnP inliers and their
+#: ``(K, 3)`` points in that keyframe's frame.
+_Match = tuple[int, SE3, int, FloatArray]
 
 
 @dataclass(frozen=True)
@@ -186,31 +175,30 @@ class RgbdSlam:
         assert self._previous is not None
         kf_index, keyframe = len(self._keyframes) - 1, self._keyframes[-1]
         previous_features, previous_pose = self._previous
-        keyframe_from_previous = keyframe.pose.inverse() @ previous_pose
-        keyframe_from_camera, inliers, points = self._track(features, keyframe, rgb, depth, camera)
-        if keyframe_from_camera is None and index - 1 != keyframe.frame:
-            # The keyframe is lost but the previous frame is another one: try it.
-            result = match_frames(features, previous_features, camera, self.odometry)
-            if result.source_to_target is not None and result.inlier_points is not None:
-                keyframe_from_camera = keyframe_from_previous @ result.source_to_target
-                inliers, points = result.inliers, keyframe_from_previous.apply(result.inlier_points)
-        tracked = keyframe_from_camera is not None
-        if keyframe_from_camera is None:
+        match = self._track(features, kf_index, rgb, depth, camera) or self._fallback(features, index, camera)
+        if match is not None:
+            target, target_from_camera, inliers, points = match
+            keyframe_from_camera = (target_from_camera if target == kf_index else
+                                    keyframe.pose.inverse() @ self._keyframes[target].pose @ target_from_camera)
+        else:
             self.lost += 1
-            keyframe_from_camera = keyframe_from_previous @ (motion_hint if motion_hint is not None
-                                                             else self._velocity)
+            target, inliers, points = kf_index, 0, np.zeros((0, 3))
+            keyframe_from_camera = keyframe.pose.inverse() @ previous_pose @ (
+                motion_hint if motion_hint is not None else self._velocity)
+            target_from_camera = keyframe_from_camera
+        tracked = match is not None
         pose = keyframe.pose @ keyframe_from_camera
         self._velocity = previous_pose.inverse() @ pose
         self._previous = (features, pose)
         cfg = self.config
-        if (not tracked or index - keyframe.frame >= cfg.keyframe_every
+        if (not tracked or target != kf_index or index - keyframe.frame >= cfg.keyframe_every
                 or np.linalg.norm(keyframe_from_camera.translation) >= cfg.keyframe_distance_m
                 or rotation_angle_deg(keyframe_from_camera) >= cfg.keyframe_angle_deg
                 or inliers < cfg.keyframe_min_inliers):
-            information = (self._information(keyframe_from_camera.inverse().apply(points), camera)
+            information = (self._information(target_from_camera.inverse().apply(points))
                            if tracked else cfg.lost_information * np.eye(6))
             new = len(self._keyframes)
-            self._edges.append(_Edge(new, kf_index, keyframe_from_camera, information, loop=False))
+            self._edges.append(_Edge(new, target, target_from_camera, information, loop=False))
             self._new_keyframe(index, features, pose, rgb, depth)
             self._frames.append(_Frame(new, SE3(), tracked, int(stamp_ns)))
             if tracked:
@@ -219,17 +207,39 @@ class RgbdSlam:
             self._frames.append(_Frame(kf_index, keyframe_from_camera, tracked, int(stamp_ns)))
         return pose if tracked else None
 
-    def _track(self, features: FrameFeatures, keyframe: _Keyframe, rgb: NDArray[np.uint8],
-               depth: NDArray[np.float32], camera: PinholeCamera) -> tuple[SE3 | None, int, FloatArray]:
-        """The frame's pose in its keyframe, the inliers and their points (keyframe frame)."""
-        result = match_frames(features, keyframe.features, camera, self.odometry)
+    def _track(self, features: FrameFeatures, kf_index: int, rgb: NDArray[np.uint8], depth: NDArray[np.float32],
+               camera: PinholeCamera) -> _Match | None:
+        """The frame matched with the current keyframe (optionally densely refined)."""
+        result = match_frames(features, self._keyframes[kf_index].features, camera, self.odometry)
         if result.source_to_target is None or result.inlier_points is None:
-            return None, 0, np.zeros((0, 3))
+            return None
         motion = result.source_to_target
         if self.config.use_dense_refine and self._keyframe_images is not None:
             kf_rgb, kf_depth = self._keyframe_images
             motion = dense_refine(rgb, depth, kf_rgb, kf_depth, camera, motion, self.odometry.max_depth_m)
-        return motion, result.inliers, result.inlier_points
+        return kf_index, motion, result.inliers, result.inlier_points
+
+    def _fallback(self, features: FrameFeatures, index: int, camera: PinholeCamera) -> _Match | None:
+        """Lost against the keyframe: the frame matched with the previous frame (chained to its
+        keyframe), else, when the keyframe itself was lost (a gap), with the last keyframe that
+        was tracked."""
+        assert self._previous is not None
+        kf_index, keyframe = len(self._keyframes) - 1, self._keyframes[-1]
+        candidates: list[tuple[int, FrameFeatures, SE3]] = []
+        if index - 1 != keyframe.frame:
+            previous_features, previous_pose = self._previous
+            candidates.append((kf_index, previous_features, keyframe.pose.inverse() @ previous_pose))
+        if not self._frames[keyframe.frame].tracked:
+            good = next((j for j in range(kf_index - 1, -1, -1)
+                         if self._frames[self._keyframes[j].frame].tracked), None)
+            if good is not None:
+                candidates.append((good, self._keyframes[good].features, SE3()))
+        for target, other, target_from_other in candidates:
+            result = match_frames(features, other, camera, self.odometry)
+            if result.source_to_target is not None and result.inlier_points is not None:
+                return (target, target_from_other @ result.source_to_target, result.inliers,
+                        target_from_other.apply(result.inlier_points))
+        return None
 
     def _new_keyframe(self, index: int, features: FrameFeatures, pose: SE3, rgb: NDArray[np.uint8],
                       depth: NDArray[np.float32]) -> None:
@@ -256,16 +266,13 @@ class RgbdSlam:
             if result.source_to_target is not None and result.inlier_points is not None:
                 points = result.source_to_target.inverse().apply(result.inlier_points)
                 self._edges.append(_Edge(new, j, result.source_to_target,
-                                         self._information(points, camera), loop=True))
+                                         self._information(points), loop=True))
                 self.loop_closures += 1
 
-    def _information(self, source_points: FloatArray, camera: PinholeCamera) -> FloatArray:
+    def _information(self, source_points: FloatArray) -> FloatArray:
         """An edge's information from its inliers' 3-D points in the source (new) keyframe's
         frame, where Open3D's misalignment ``X^-1 T_target^-1 T_source`` of the edge lives."""
-        cfg = self.config
-        if cfg.information == "points":
-            return edge_information(source_points, cfg.information_scale)
-        return cfg.information_scale * reprojection_information(source_points, camera, cfg.reprojection_sigma_px)
+        return edge_information(source_points, self.config.information_scale)
 
     def odometry_poses(self) -> list[SE3]:
         """``T_world_camera`` of every frame from the front end alone (no graph optimisation)."""
@@ -306,7 +313,6 @@ class RgbdSlam:
         with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
             reg.global_optimization(graph, reg.GlobalOptimizationLevenbergMarquardt(),
                                     reg.GlobalOptimizationConvergenceCriteria(), option)
-        self.loops_kept = sum(1 for e in graph.edges if e.uncertain)
         # Orthonormalise: the optimiser's rotations drift from SO(3) by rounding only.
         out = []
         for node in graph.nodes:
@@ -348,9 +354,11 @@ def open3d_chained_odometry(frames: Iterable[tuple[NDArray[np.uint8], NDArray[np
             raise DataFormatError(f"frame {k} depth: expected an (H, W) image of the RGB image's size "
                                   f"{rgb_arr.shape[:2]}, got {depth_arr.shape}")
         camera.check_image(rgb_arr, f"frame {k} rgb")
+        colour = np.ascontiguousarray(rgb_arr if rgb_arr.ndim == 3 else np.dstack([rgb_arr] * 3),
+                                      dtype=np.uint8)
+        metres = np.ascontiguousarray(np.nan_to_num(depth_arr.astype(np.float32), nan=0.0))
         image = o3d.geometry.RGBDImage.create_from_color_and_depth(
-            o3d.geometry.Image(np.ascontiguousarray(rgb_arr)),
-            o3d.geometry.Image(np.ascontiguousarray(np.nan_to_num(depth_arr.astype(np.float32), nan=0.0))),
+            o3d.geometry.Image(colour), o3d.geometry.Image(metres),  # type: ignore[call-overload]
             depth_scale=1.0, depth_trunc=depth_max_m, convert_rgb_to_intensity=True)
         if previous is None:
             poses.append(SE3())
