@@ -708,6 +708,11 @@ class OdometryConfig(StageConfig):
         0.25, ge=0.0, le=1.0, description="a smaller share of the matches as inliers: lost (chosen on the "
                                           "slambook pairs: the wrong pose had 13 %, the right ones >= 50 %)")
     max_depth_m: float = Field(10.0, gt=0.0, description="features with farther depth are not used (m)")
+    depth_edge_px: int = Field(0, ge=0, description="features within this many pixels of a depth edge are "
+                                                    "not used (0: keep all; a corner on an occluding edge "
+                                                    "has no single depth)")
+    depth_edge_ratio: float = Field(0.05, gt=0.0, description="a depth edge: the depth in that window varies "
+                                                              "by more than this share of the feature's depth")
     refine: bool = Field(False, description="refine with Open3D's dense RGB-D odometry")
     depth_residuals: bool = Field(False, description="refine the PnP pose with the source frame's depth too "
                                                      "(3-D residuals; pins translation when the camera turns)")
@@ -748,6 +753,13 @@ class SlamConfig(StageConfig):
     edge_prune_threshold: float = Field(0.25, ge=0.0, le=1.0,
                                         description="loop closures with a lower line-process weight are pruned")
     preference_loop_closure: float = Field(1.0, ge=0.0, description="weight of loop closures against odometry")
+    motion_hint_edges: bool = Field(
+        True, description="add the motion hints (wheel odometry) between consecutive keyframes to the pose "
+                          "graph, and search loop-closure candidates along them (RTAB-Map fuses odometry too)")
+    hint_translation_sigma_m: float = Field(0.01, gt=0.0,
+                                            description="translation noise of a motion-hint edge (m)")
+    hint_rotation_sigma_deg: float = Field(0.5, gt=0.0,
+                                           description="rotation noise of a motion-hint edge (deg)")
     use_dense_refine: bool = Field(False, description="refine each frame-to-keyframe motion with Open3D's "
                                                       "dense RGB-D odometry (keeps the keyframe's images)")
 

@@ -191,6 +191,7 @@ def run(out: str | Path, quick: bool = False, seed: int = 0, size: str | None = 
         row.update({"frames_used": frames_used, "seconds": seconds, "points": points})
         if estimate:
             row.update(trajectory_scores(semantic, true_poses))
+            row["slam"] = semantic.slam
         metrics[name] = row
         yield (f"{name}: {row['voxels']} voxels; traversed plant mislabelled -> tree "
                f"{row['traversed']['plant_corrected_share']:.3f}; structure flipped "
@@ -202,6 +203,9 @@ def run(out: str | Path, quick: bool = False, seed: int = 0, size: str | None = 
     metrics["ate_share_of_distance"] = main["ate_share_of_distance"]
     metrics["planning"] = planning_table(maps["main"], truth_keys, truth_class, true_poses, config,
                                          sizes["pairs"], seed)
+    for name in ("soft", "true_poses"):  # the same pairs (same seed) on the other maps
+        metrics[name]["planning"] = planning_table(maps[name], truth_keys, truth_class, true_poses, config,
+                                                   sizes["pairs"], seed)
     write_results(out, metrics, config, experiment="semantic_map")
     plot_map(out / "map_views.png", maps["main"], truth_keys, truth_class, true_poses, config.semantic_map)
     p = metrics["planning"]

@@ -114,10 +114,25 @@ def frame_features(rgb: NDArray[np.uint8], depth: NDArray[np.float32], camera: P
     z[inside] = values
     with np.errstate(invalid="ignore"):
         valid = np.isfinite(z) & (z > 0) & (z < config.max_depth_m)
+    if config.depth_edge_px > 0 and valid.any():
+        spread, _ = sample_pixels(_depth_spread(depth_arr, config.depth_edge_px), uv[valid])
+        keep = np.zeros(len(uv), bool)
+        keep[np.flatnonzero(valid)] = spread <= config.depth_edge_ratio * z[valid]
+        valid &= keep
     points = np.full((len(uv), 3), np.nan)
     if valid.any():
         points[valid] = camera.unproject(uv[valid], z[valid])
     return FrameFeatures(uv, np.asarray(descriptors, dtype=np.uint8), points, valid, camera.size)
+
+
+def _depth_spread(depth: NDArray[np.float32], radius_px: int) -> NDArray[np.float32]:
+    """``(H, W)`` max - min of the valid depth (> 0) in the ``(2 r + 1)^2`` window around each
+    pixel (missing returns are left out: a sensor drops single pixels everywhere)."""
+    d = np.nan_to_num(np.asarray(depth, dtype=np.float32), nan=0.0)
+    kernel = np.ones((2 * radius_px + 1, 2 * radius_px + 1), np.uint8)
+    high = cv2.dilate(d, kernel)
+    low = cv2.erode(np.where(d > 0, d, np.float32(np.inf)), kernel)
+    return np.where(np.isfinite(low), high - low, np.float32(0.0)).astype(np.float32)
 
 
 def match_frames(source: FrameFeatures, target: FrameFeatures, camera: PinholeCamera,

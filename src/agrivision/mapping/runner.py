@@ -161,6 +161,7 @@ class SemanticMap:
         stamps_ns: the mapped frames' stamps.
         cloud_points, cloud_labels: every :data:`CLOUD_EVERY`-th integrated point (map frame)
             and its most probable class index.
+        slam: with SLAM poses, its ``keyframes``, ``loop_closures`` and ``lost`` frames.
     """
 
     voxels: LabelVoxelMap
@@ -173,6 +174,7 @@ class SemanticMap:
     stamps_ns: list[int]
     cloud_points: NDArray[np.float32]
     cloud_labels: NDArray[np.int16]
+    slam: dict[str, int] = field(default_factory=dict)
 
 
 @dataclass
@@ -381,8 +383,10 @@ class MapRunner:
         after, hit = self.voxels.refine(keys, cfg.traversable_likelihood, cfg.prior_count)
         points = (np.concatenate([p for p, _ in self._cloud]) if self._cloud else np.zeros((0, 3), np.float32))
         labels = (np.concatenate([lab for _, lab in self._cloud]) if self._cloud else np.zeros(0, np.int16))
+        slam = ({"keyframes": self._slam.keyframes, "loop_closures": self._slam.loop_closures,
+                 "lost": self._slam.lost} if self._slam is not None else {})
         return SemanticMap(self.voxels, before, after, hit, keys, camera_poses, base_poses, list(self._stamps),
-                           points, labels)
+                           points, labels, slam)
 
 
 def _is_bag(path: str | os.PathLike[str]) -> bool:

@@ -76,6 +76,7 @@ class _Keyframe:
     frame: int
     features: FrameFeatures
     pose: SE3  # T_world_camera from the front end (before optimisation)
+    hint_pose: SE3 | None = None  # T_world_camera chained from the motion hints alone, if every frame had one
 
 
 @dataclass(frozen=True)
@@ -124,6 +125,8 @@ class RgbdSlam:
         self._keyframe_images: tuple[NDArray[np.uint8], NDArray[np.float32]] | None = None
         self.lost = 0
         self.loop_closures = 0
+        # Motion hints chained since the current keyframe (T_keyframe_camera); None once a frame had none.
+        self._hint_since_keyframe: SE3 | None = SE3()
 
     def __len__(self) -> int:
         return len(self._frames)
@@ -168,7 +171,7 @@ class RgbdSlam:
         index = len(self._frames)
         self._camera = camera
         if not self._keyframes:
-            self._new_keyframe(index, features, SE3(), rgb, depth)
+            self._new_keyframe(index, features, SE3(), rgb, depth, SE3())
             self._frames.append(_Frame(0, SE3(), True, int(stamp_ns)))
             self._previous = (features, SE3())
             return SE3()
@@ -187,6 +190,9 @@ class RgbdSlam:
                 motion_hint if motion_hint is not None else self._velocity)
             target_from_camera = keyframe_from_camera
         tracked = match is not None
+        chained = self._hint_since_keyframe
+        self._hint_since_keyframe = (chained @ motion_hint if chained is not None and motion_hint is not None
+                                     else None)
         pose = keyframe.pose @ keyframe_from_camera
         self._velocity = previous_pose.inverse() @ pose
         self._previous = (features, pose)
@@ -199,7 +205,14 @@ class RgbdSlam:
                            if tracked else cfg.lost_information * np.eye(6))
             new = len(self._keyframes)
             self._edges.append(_Edge(new, target, target_from_camera, information, loop=False))
-            self._new_keyframe(index, features, pose, rgb, depth)
+            hint = self._hint_since_keyframe
+            hint_pose = None
+            if hint is not None and cfg.motion_hint_edges:
+                self._edges.append(_Edge(new, kf_index, hint, self._hint_information(), loop=False))
+                if keyframe.hint_pose is not None:
+                    hint_pose = keyframe.hint_pose @ hint
+            self._new_keyframe(index, features, pose, rgb, depth, hint_pose)
+            self._hint_since_keyframe = SE3()
             self._frames.append(_Frame(new, SE3(), tracked, int(stamp_ns)))
             if tracked:
                 self._close_loops(new, camera)
@@ -242,8 +255,8 @@ class RgbdSlam:
         return None
 
     def _new_keyframe(self, index: int, features: FrameFeatures, pose: SE3, rgb: NDArray[np.uint8],
-                      depth: NDArray[np.float32]) -> None:
-        self._keyframes.append(_Keyframe(index, features, pose))
+                      depth: NDArray[np.float32], hint_pose: SE3 | None = None) -> None:
+        self._keyframes.append(_Keyframe(index, features, pose, hint_pose))
         # Images of the current keyframe only, for the dense refinement; earlier ones are dropped.
         self._keyframe_images = (np.asarray(rgb), np.asarray(depth)) if self.config.use_dense_refine else None
 
@@ -254,7 +267,13 @@ class RgbdSlam:
         current = self._keyframes[new]
         candidates: list[tuple[float, int]] = []
         for j in range(new - cfg.loop_min_gap + 1):
-            relative = self._keyframes[j].pose.inverse() @ current.pose
+            earlier = self._keyframes[j]
+            # Along the motion hints when both have them (wheel odometry drifts less than a
+            # visual chain through texture-poor turns), else along the front end.
+            if cfg.motion_hint_edges and earlier.hint_pose is not None and current.hint_pose is not None:
+                relative = earlier.hint_pose.inverse() @ current.hint_pose
+            else:
+                relative = earlier.pose.inverse() @ current.pose
             distance, angle = float(np.linalg.norm(relative.translation)), rotation_angle_deg(relative)
             if distance <= cfg.loop_radius_m and angle <= cfg.loop_max_angle_deg:
                 # Nearest first, distance and angle in units of their limits.
@@ -268,6 +287,13 @@ class RgbdSlam:
                 self._edges.append(_Edge(new, j, result.source_to_target,
                                          self._information(points), loop=True))
                 self.loop_closures += 1
+
+    def _hint_information(self) -> FloatArray:
+        """Information of a motion-hint edge: rotation first (Open3D's order), from its sigmas."""
+        cfg = self.config
+        rot = 1.0 / np.radians(cfg.hint_rotation_sigma_deg) ** 2
+        trans = 1.0 / cfg.hint_translation_sigma_m ** 2
+        return np.diag([rot, rot, rot, trans, trans, trans])
 
     def _information(self, source_points: FloatArray) -> FloatArray:
         """An edge's information from its inliers' 3-D points in the source (new) keyframe's
@@ -292,9 +318,15 @@ class RgbdSlam:
         if not self._frames:
             raise DataFormatError("RgbdSlam.finish: expected at least one added frame, got none")
         poses = [k.pose for k in self._keyframes]
-        if any(e.loop for e in self._edges):  # without loops the chain already fits every edge
+        # Without loops or hint edges the chain already fits every edge.
+        if any(e.loop for e in self._edges) or (self.config.motion_hint_edges and self._has_hint_edges()):
             poses = self._optimise()
         return [poses[f.keyframe] @ f.keyframe_from_camera for f in self._frames]
+
+    def _has_hint_edges(self) -> bool:
+        """Whether two non-loop edges join the same keyframes (a visual and a motion-hint one)."""
+        pairs = [(e.source, e.target) for e in self._edges if not e.loop]
+        return len(pairs) != len(set(pairs))
 
     def _optimise(self) -> list[SE3]:
         import open3d as o3d
