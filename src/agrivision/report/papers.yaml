@@ -70,22 +70,31 @@ experiments:
       - {key: no_estimate_frames, what: "frames without an estimate"}
   semantic_map:
     paper: matsuzaki2018
-    title: "Tables III and IV: labels refined by the robot's traversal"
+    title: "End to end in a simulated greenhouse: SLAM poses, learned labels, traversal refinement, planning"
     command: agrivision experiment semantic-map --out DIR
     rows:
-      - {key: paper.proportion_turned, what: "building / pavement voxels turned to tree (Table III)", paper: 0.193}
-      - {key: paper.mean_probability_before.tree, what: "mean P(tree) of traversed voxels before (Table IV)", paper: 0.545}
-      - {key: paper.mean_probability_after.tree, what: "mean P(tree) of traversed voxels after (Table IV)", paper: 0.625}
-      - {key: paper.true_tree.right_before, what: "traversed plant voxels labelled tree, before (ours)"}
-      - {key: paper.true_tree.right_after, what: "traversed plant voxels labelled tree, after (ours)"}
-      - {key: paper.map_accuracy_after, what: "all map voxels right, after (ours)"}
+      - {key: traversed.changed_share, what: "traversed voxels whose label the refinement changes (Table III)", paper: 0.193}
+      - {key: traversed.plant_corrected_share, what: "mislabelled traversed plant voxels that end tree (SLAM, argmax)", goal: {op: ">=", target: 0.8}}
+      - {key: soft.traversed.plant_corrected_share, what: "the same with soft labels (Sec. VI)", goal: {op: ">=", target: 0.8}}
+      - {key: traversed.structure_flipped, what: "truly-structure traversed voxels flipped to tree", goal: {op: "<=", target: 0}}
+      - {key: main.traversed.mean_probability_before.tree, what: "mean P(tree) of traversed voxels before (Table IV)", paper: 0.545}
+      - {key: main.traversed.mean_probability_after.tree, what: "mean P(tree) of traversed voxels after (Table IV)", paper: 0.625}
+      - {key: ate_share_of_distance, what: "ATE of the SLAM poses, share of the distance driven", goal: {op: "<=", target: 0.02}}
+      - {key: planning.solved_share, what: "plant-only routes solved by our planner", goal: {op: ">=", target: 0.95}}
+      - {key: planning.occupancy_solved_share, what: "the same, plain occupancy planner (baseline)"}
+      - {key: planning.paths_through_structure, what: "planned paths through structure", goal: {op: "<=", target: 0}}
+      - {key: true_poses.planning.solved_share, what: "plant-only routes solved on the true-pose map (reference)"}
+      - {key: true_poses.accuracy_after, what: "map voxels right, true poses and the network (reference)"}
   rgbd_odometry:
     paper: matsuzaki2018
-    title: "RGB-D odometry on the real slambook frames"
+    title: "RGB-D SLAM on real frames (TUM fr1_rpy, 7-Scenes redkitchen, slambook)"
     command: agrivision experiment rgbd-odometry --out DIR
     rows:
-      - {key: pnp.translation_error_m_mean, what: "mean translation error of the posed pairs (ORB + PnP)", unit: cm, scale: 100}
-      - {key: pnp.posed, what: "pairs posed (of 4)"}
+      - {key: tum_fr1_rpy.ate_rmse_m, what: "TUM fr1_rpy ATE, ours (pose graph)", unit: cm, scale: 100, goal: {op: "<=", target: 3}}
+      - {key: tum_fr1_rpy.open3d_ate_rmse_m, what: "TUM fr1_rpy ATE, Open3D chained odometry", unit: cm, scale: 100}
+      - {key: sevenscenes_redkitchen.ate_rmse_m, what: "7-Scenes redkitchen ATE, ours", unit: cm, scale: 100, goal: {op: "<=", target: 3}}
+      - {key: sevenscenes_redkitchen.open3d_ate_rmse_m, what: "7-Scenes redkitchen ATE, Open3D chained odometry", unit: cm, scale: 100}
+      - {key: pnp.translation_error_m_mean, what: "slambook pairs: mean translation error (ORB + PnP)", unit: cm, scale: 100}
   stalknet:
     paper: baweja2017
     title: "StalkNet end to end: count and width from stereo images"

@@ -286,7 +286,7 @@ def simulate_greenhouse(spec: GreenhouseDriveSpec, out_dir: str | os.PathLike[st
             depth_mm = np.rint(kinect.apply(view.depth, rng) * 1000.0).astype(np.uint16)
             bag.write_camera_info(topics.camera_info, s, camera, frame_id=CAMERA_FRAME)
             bag.write_image(topics.rgb, s, view.rgb, frame_id=CAMERA_FRAME)
-            bag.write_image(topics.depth, s, depth_mm, frame_id=CAMERA_FRAME)
+            bag.write_image(topics.depth, s, depth_mm, encoding="16UC1", frame_id=CAMERA_FRAME)
             write_mask_png(truth / layout.CLASS_DIR / f"{layout.frame_name(k)}.png", view.class_id)
             if training_images:
                 write_image(out / IMAGES_DIR / f"{layout.frame_name(k)}.png", view.rgb)
