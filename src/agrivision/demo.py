@@ -156,9 +156,10 @@ def run_demo(out: str | os.PathLike[str], datasets: str | os.PathLike[str] | Non
 
     from agrivision.experiments import semantic_map, stalk_width
 
-    yield "seed 2 semantic map refined by the robot's traversal (simulated greenhouse, quick):"
-    yield from ("  " + line for line in semantic_map.run(out_dir / "seed2_semantic_map", quick=True)
-                if "traversed voxels" in line)
+    yield ("Matsuzaki et al. 2018 greenhouse map (the smallest simulated drive: SLAM, a briefly trained "
+           "network, traversal refinement, planning):")
+    yield from ("  " + line for line in semantic_map.run(out_dir / "seed2_semantic_map", size="test")
+                if line.startswith(("main:", "reference:", "planning:")))
     yield "seed 3 stalk widths from SGBM depth (simulated sorghum range, quick):"
     yield from ("  " + line for line in stalk_width.run(out_dir / "seed3_stalk_width", quick=True)
                 if "stalks measured" in line)

@@ -213,6 +213,14 @@ class RunWriter:
                               "(choose another output folder)")
         return target
 
+    def _claim(self, relpath: str | os.PathLike[str]) -> Path:
+        """:meth:`path`, recorded before the file is written: a run interrupted between the
+        file's rename and its recording would leave a file that no manifest lists, which the
+        rerun with ``--overwrite`` would refuse as foreign."""
+        target = self.path(relpath)
+        self.record(relpath)
+        return target
+
     def record(self, relpath: str | os.PathLike[str]) -> None:
         """List ``relpath`` in the manifest as written by this run."""
         rel = self._rel(relpath)
@@ -226,9 +234,8 @@ class RunWriter:
 
     def write_text(self, relpath: str | os.PathLike[str], text: str) -> Path:
         """Write ``text`` to ``relpath`` (atomic); returns the written path."""
-        target = self.path(relpath)
+        target = self._claim(relpath)
         write_text_atomic(target, text)
-        self.record(relpath)
         return target
 
     def write_json(self, relpath: str | os.PathLike[str], obj: Any) -> Path:
@@ -243,16 +250,14 @@ class RunWriter:
 
     def write_image(self, relpath: str | os.PathLike[str], array: ArrayLike) -> Path:
         """Write an ``(H, W, 3)`` uint8 RGB image (PNG / JPEG by suffix)."""
-        target = self.path(relpath)
+        target = self._claim(relpath)
         write_image(target, array)
-        self.record(relpath)
         return target
 
     def write_mask(self, relpath: str | os.PathLike[str], mask: ArrayLike) -> Path:
         """Write an ``(H, W)`` uint8 class mask as a lossless PNG."""
-        target = self.path(relpath)
+        target = self._claim(relpath)
         write_mask_png(target, mask)
-        self.record(relpath)
         return target
 
     def write_csv(self, relpath: str | os.PathLike[str], columns: Sequence[str],
