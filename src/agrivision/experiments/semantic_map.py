@@ -42,7 +42,7 @@ from agrivision.classes import GREENHOUSE_CLASS_IDS
 from agrivision.config import AgrivisionConfig, SemanticMapConfig, TrainConfig
 from agrivision.errors import AgrivisionError, ConfigError
 from agrivision.evaluation.segmentation import confusion_matrix, iou_per_class
-from agrivision.evaluation.trajectory import ate_rmse
+from agrivision.evaluation.trajectory import ate_rmse, path_length
 from agrivision.experiments.common import check_output, write_results
 from agrivision.geometry import SE3
 from agrivision.io import episode as layout
@@ -56,7 +56,6 @@ from agrivision.mapping.runner import (
     MaskFolderLabeller,
     SegmenterLabeller,
     SemanticMap,
-    path_length_m,
 )
 from agrivision.mapping.slam import RgbdSlam  # noqa: F401  (imported with the config it reads)
 from agrivision.mapping.traversal import traversed_voxels
@@ -230,7 +229,7 @@ def kept_drive(folder: Path, spec: GreenhouseDriveSpec, seed: int) -> bool:
 def drive_length(episode: Path) -> tuple[int, float]:
     """Frames and distance (m) of a drive, from its true trajectory."""
     poses = true_base_poses(episode)
-    return len(poses), path_length_m(poses)
+    return len(poses), path_length([p.translation for p in poses])
 
 
 def train_segmenter(out: Path, drives: list[Path], sizes: dict[str, Any], seed: int, keep: bool = False
@@ -302,8 +301,10 @@ def score_segmentation(segmenter: Any, episode: Path, every: int = 10) -> dict[s
 
 def read_truth_voxels(episode: Path) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
     """Sorted ``(K, 3)`` truth voxel keys and their class index (0 building, 1 tree, 2 pavement)."""
+    import yaml
+
     ply = read_ply(episode / layout.TRUTH_DIR / VOXEL_TRUTH_FILE)
-    size = 0.2
+    size = float(yaml.safe_load((episode / layout.SCENE_FILE).read_text())["truth_voxel_size_m"])
     keys = np.floor(np.asarray(ply["points"], np.float64) / size).astype(np.int64)
     cls = np.asarray(ply["class"], np.int64).reshape(-1)
     order = np.lexsort(keys.T[::-1])
@@ -385,7 +386,7 @@ def trajectory_scores(semantic: SemanticMap, true_poses: list[SE3]) -> dict[str,
     est = np.array([p.translation for p in semantic.base_poses])
     ref = np.array([p.translation for p in true_poses[:len(est)]])
     ate = ate_rmse(est, ref)
-    distance = path_length_m(true_poses[:len(est)])
+    distance = path_length(ref)
     return {"ate_m": ate, "ate_share_of_distance": ate / distance if distance > 0 else float("nan"),
             "ate_unaligned_m": ate_rmse(est, ref, align=False),
             "end_error_m": float(np.linalg.norm(est[-1] - ref[-1]))}

@@ -24,7 +24,7 @@ occupancy map.
 from __future__ import annotations
 
 import os
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
@@ -402,11 +402,5 @@ def _bag_path(path: str | os.PathLike[str]) -> Path:
     return Path(path) / BAG_DIR if source_kind(path) == "episode" else Path(path)
 
 
-def path_length_m(poses: Sequence[SE3]) -> float:
-    """Distance driven along ``poses`` (m)."""
-    xyz = np.array([p.translation for p in poses])
-    return float(np.linalg.norm(np.diff(xyz, axis=0), axis=1).sum()) if len(xyz) > 1 else 0.0
-
-
 __all__ = ["CLOUD_EVERY", "Labeller", "MapFrame", "MapRunner", "MaskFolderLabeller", "RGBD_ROLES",
-           "SegmenterLabeller", "SemanticMap", "SingleClassLabeller", "path_length_m"]
+           "SegmenterLabeller", "SemanticMap", "SingleClassLabeller"]
