@@ -22,11 +22,13 @@ import cv2
 import numpy as np
 import open3d as o3d
 from numpy.typing import NDArray
+from scipy.special import erfinv
 
 from agrivision.classes import BACKGROUND as CLASS_BACKGROUND
 from agrivision.errors import ConfigError, GeometryError
 from agrivision.geometry.camera import PinholeCamera
 from agrivision.geometry.transforms import SE3
+from agrivision.sim.shadow_map import ShadowMap
 
 FloatArray = NDArray[np.float64]
 
@@ -42,6 +44,9 @@ DISPLAY_GAMMA = 2.2
 #: Linear radiance [0, 1] -> 8-bit grey level with gamma, sampled finely enough that the
 #: quantisation (< 0.1 grey level in the darks) stays below the sensor noise.
 GAMMA_LUT = (255.0 * np.linspace(0.0, 1.0, 16384) ** (1.0 / DISPLAY_GAMMA)).astype(np.float32)
+#: Standard normal quantiles at the centres of 65536 equal-probability bins: a draw of a
+#: uniform 16-bit integer looked up here is normal to well below a grey level.
+NORMAL_LUT = (np.sqrt(2.0) * erfinv(2.0 * (np.arange(65536) + 0.5) / 65536 - 1.0)).astype(np.float32)
 
 
 @dataclass
@@ -108,10 +113,13 @@ class Lighting:
         sun: direct-light irradiance (relative units).
         ambient: sky / ambient irradiance (relative units).
         sky_rgb, sky_nir: linear radiance of pixels that see the sky.
-        shadows: cast shadow rays.
-        shadow_range_m: occluders farther than this along the sun ray are ignored. Field
-            objects are under 1 m tall, so 3 m covers shadows down to ~20 deg sun elevation
-            and lets Embree stop traversal early (about halves the shadow cost).
+        shadows: the sun casts shadows.
+        shadow_texel_m: texel (m) of the shadow map that decides them
+            (:mod:`agrivision.sim.shadow_map`: built once per scene and sun, then one lookup
+            per pixel; edges placed within a texel); 0 casts an exact shadow ray per pixel.
+        shadow_range_m: with shadow rays, occluders farther than this along the sun ray are
+            ignored. Field objects are under 1 m tall, so 3 m covers shadows down to ~20 deg
+            sun elevation and lets Embree stop traversal early (about halves the ray cost).
         flash: irradiance (relative units, like ``sun``) of a point light at the rendering
             camera's optical centre on a surface facing it 1 m away; a surface at ``r`` metres
             whose normal makes angle ``i`` with the view ray receives ``flash * cos(i) / r^2``.
@@ -128,6 +136,7 @@ class Lighting:
     sky_nir: float = 0.4
     shadows: bool = True
     shadow_range_m: float = 3.0
+    shadow_texel_m: float = 0.01
     flash: float = 0.0
 
     def __post_init__(self) -> None:
@@ -137,6 +146,9 @@ class Lighting:
             raise ConfigError(f"sun_elevation_deg: expected (0, 90], got {self.sun_elevation_deg}")
         if self.sun < 0 or self.ambient < 0:
             raise ConfigError("lighting: expected sun and ambient >= 0")
+        if not self.shadow_texel_m >= 0:
+            raise ConfigError("shadow_texel_m: expected >= 0 m (0 = a shadow ray per pixel), "
+                              f"got {self.shadow_texel_m}")
         if not self.flash >= 0:
             raise ConfigError(f"lighting flash: expected >= 0, got {self.flash}")
 
@@ -213,6 +225,15 @@ class Renderer:
             o3d.core.Tensor.from_numpy(np.ascontiguousarray(scene.triangles, dtype=np.uint32)),
         )
         self._ray_cache: dict[PinholeCamera, NDArray[np.float32]] = {}
+        self._shadow_maps: dict[tuple[object, ...], ShadowMap] = {}
+        # Per-triangle tables with one more row for rays that miss (the sky), so a rendering
+        # is one gather per output instead of a gather and a select.
+        self._albedo = np.vstack([np.column_stack([scene.albedo_rgb, scene.albedo_nir]),
+                                  np.zeros((1, 4))]).astype(np.float32)
+        self._class_id = np.append(scene.class_id, CLASS_BACKGROUND).astype(np.uint8)
+        self._instance_id = np.append(scene.instance_id, 0).astype(np.int32)
+        self._strip = np.append(scene.strip, NO_STRIP).astype(np.int16)
+        self._material = np.append(scene.material, SKY_MATERIAL).astype(np.uint8)
 
     def _optical_rays(self, camera: PinholeCamera) -> NDArray[np.float32]:
         """``(H*W, 3)`` unit pixel rays in the optical frame, cached per camera."""
@@ -257,44 +278,55 @@ class Renderer:
         origin = world_from_optical.translation.astype(np.float32)
         t_hit, prim, normals = self.cast(np.broadcast_to(origin, d_world.shape), d_world)
         hit = prim >= 0
-        idx = np.where(hit, prim, 0)
-        sc = self.scene
+        # Misses index the tables' last row: the sky's class, instance, strip and material.
+        idx = np.where(hit, prim, self.scene.n_triangles)
 
         depth = np.where(hit, t_hit * d_opt[:, 2], np.float32(0.0))
         # Two-sided surfaces: turn each normal towards the camera.
-        flip = np.where(np.einsum("ij,ij->i", normals, d_world) > 0, -1.0, 1.0).astype(np.float32)
+        flip = np.where(np.einsum("ij,ij->i", normals, d_world) > 0, np.float32(-1.0), np.float32(1.0))
         sun_dir = lighting.sun_direction.astype(np.float32)
-        cos_sun = np.maximum((normals @ sun_dir) * flip, 0.0) * hit
+        cos_sun = np.maximum((normals @ sun_dir) * flip, np.float32(0.0)) * hit
         lit = cos_sun > 0
         if lighting.shadows and np.any(lit):
-            sel = np.flatnonzero(lit)
-            rays = np.empty((sel.size, 6), np.float32)
-            rays[:, :3] = (origin + d_world[sel] * t_hit[sel, None]
-                           + SHADOW_EPSILON_M * flip[sel, None] * normals[sel])
-            rays[:, 3:] = sun_dir
-            occluded = self._raycaster.test_occlusions(
-                o3d.core.Tensor.from_numpy(rays), tfar=lighting.shadow_range_m, nthreads=self.threads
-            ).numpy()
-            lit[sel[occluded]] = False
-            cos_sun[sel[occluded]] = 0.0
-        irradiance = (lighting.ambient + lighting.sun * cos_sun).astype(np.float32)
+            if lighting.shadow_texel_m > 0:
+                points = origin + d_world * np.where(hit, t_hit, np.float32(0.0))[:, None]
+                lit &= self._shadow_map(sun_dir, lighting.shadow_texel_m).lit(points, normals)
+            else:
+                sel = np.flatnonzero(lit)
+                rays = np.empty((sel.size, 6), np.float32)
+                rays[:, :3] = (origin + d_world[sel] * t_hit[sel, None]
+                               + SHADOW_EPSILON_M * flip[sel, None] * normals[sel])
+                rays[:, 3:] = sun_dir
+                occluded = self._raycaster.test_occlusions(
+                    o3d.core.Tensor.from_numpy(rays), tfar=lighting.shadow_range_m, nthreads=self.threads
+                ).numpy()
+                lit[sel[occluded]] = False
+            cos_sun *= lit
+        irradiance = np.float32(lighting.ambient) + np.float32(lighting.sun) * cos_sun
         if lighting.flash > 0:
             irradiance += self._flash(lighting.flash, normals, d_world, t_hit, hit)
-        rgb_lin = sc.albedo_rgb[idx] * irradiance[:, None]
-        rgb_lin[~hit] = np.asarray(lighting.sky_rgb, np.float32)
-        nir_lin = sc.albedo_nir[idx] * irradiance
-        nir_lin[~hit] = lighting.sky_nir
-
-        rgb = self._expose(rgb_lin.reshape(h, w, 3), sensor, rng)
-        nir = self._expose(nir_lin.reshape(h, w), sensor, rng)
+        # RGB and NIR shaded, exposed and noised together as one 4-channel image.
+        radiance = np.take(self._albedo, idx, axis=0) * irradiance[:, None]
+        radiance[~hit] = (*lighting.sky_rgb, lighting.sky_nir)
+        image = self._expose(radiance.reshape(h, w, 4), sensor, rng)
         return Rendering(
-            rgb=rgb, nir=nir, depth=depth.reshape(h, w),
-            class_id=np.where(hit, sc.class_id[idx], CLASS_BACKGROUND).astype(np.uint8).reshape(h, w),
-            instance_id=np.where(hit, sc.instance_id[idx], 0).astype(np.int32).reshape(h, w),
-            strip=np.where(hit, sc.strip[idx], NO_STRIP).astype(np.int16).reshape(h, w),
-            material=np.where(hit, sc.material[idx], SKY_MATERIAL).astype(np.uint8).reshape(h, w),
+            rgb=np.ascontiguousarray(image[..., :3]), nir=np.ascontiguousarray(image[..., 3]),
+            depth=depth.reshape(h, w),
+            class_id=np.take(self._class_id, idx).reshape(h, w),
+            instance_id=np.take(self._instance_id, idx).reshape(h, w),
+            strip=np.take(self._strip, idx).reshape(h, w),
+            material=np.take(self._material, idx).reshape(h, w),
             lit=lit.reshape(h, w),
         )
+
+    def _shadow_map(self, sun_direction: NDArray[np.float32], texel_m: float) -> ShadowMap:
+        """The scene's shadow map for this sun, built on first use."""
+        key = (tuple(np.round(sun_direction, 9)), texel_m)
+        shadow_map = self._shadow_maps.get(key)
+        if shadow_map is None:
+            shadow_map = ShadowMap(self.cast, self.scene.vertices, self.scene.triangles, sun_direction, texel_m)
+            self._shadow_maps[key] = shadow_map
+        return shadow_map
 
     def render_labels(self, camera: PinholeCamera, world_from_optical: SE3
                       ) -> tuple[NDArray[np.uint8], NDArray[np.int16]]:
@@ -339,12 +371,17 @@ class Renderer:
                 rng: np.random.Generator | None) -> NDArray[np.uint8]:
         gain = 1.0 if sensor is None else sensor.exposure
         # Gamma through a lookup table: the power function per pixel costs more than the cast.
-        index = np.clip(linear * (gain * (GAMMA_LUT.size - 1)), 0, GAMMA_LUT.size - 1).astype(np.int32)
-        img = GAMMA_LUT[index]
+        index = np.minimum(np.maximum(linear * np.float32(gain * (GAMMA_LUT.size - 1)), np.float32(0.0)),
+                           np.float32(GAMMA_LUT.size - 1)).astype(np.int32)
+        img = np.take(GAMMA_LUT, index)
         if sensor is not None and sensor.blur_sigma_px > 0:
             img = cv2.GaussianBlur(img, (0, 0), sensor.blur_sigma_px)
         if sensor is not None and sensor.noise_sigma > 0:
             if rng is None:
                 raise ConfigError("render: a random generator is needed for sensor noise")
-            img = img + np.float32(sensor.noise_sigma) * rng.standard_normal(img.shape, np.float32)
-        return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+            # Normal noise from 16-bit uniform draws through the inverse CDF (a third of the
+            # cost of standard_normal); cv2.add rounds and saturates to uint8 in one pass.
+            draws = rng.integers(0, NORMAL_LUT.size, img.shape, dtype=np.uint16)
+            noise = np.take(NORMAL_LUT * np.float32(sensor.noise_sigma), draws)
+            return cv2.add(img, noise, dtype=cv2.CV_8U)
+        return cv2.add(img, np.zeros_like(img), dtype=cv2.CV_8U)

@@ -1,0 +1,123 @@
+"""Sun shadows from a shadow map: the first surface seen from the sun, sampled once.
+
+A field's geometry and its sun do not move during an episode, so what the sun sees is the
+same for every frame. :class:`ShadowMap` samples it once on an orthographic grid of rays
+along ``-sun`` (texel ``texel_m`` on a plane normal to the sun) and keeps, per texel, how far
+towards the sun the topmost surface is. A rendered point is lit when nothing at its nearest
+texel lies above the point's own plane continued to the texel centre (so a surface never
+shadows itself, at any slope to the sun).
+
+Against one shadow ray per pixel this trades a one-time build (1-2 s for a 30 m field at
+1 cm, ``benchmarks/sim_fps.py``) for a lookup per pixel. Shadow edges are placed to within
+half a texel, and occluders thinner than a texel (straw fibres) mostly cast none: on
+strawberry and carrot views 6-10 % of the lit flags differ from a shadow ray's, RGB by 1-2
+grey levels on average (tests/sim/test_shadow_map.py). Shadows only shade RGB and NIR: no
+ground truth (depth, classes, instances) depends on them. ``Lighting.shadow_texel_m = 0``
+keeps the exact per-pixel rays.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from agrivision.errors import ConfigError
+
+#: A surface this little (m, along the sun) above the point's own plane at the texel centre is
+#: that plane (float32 rounding tens of metres out, the bend between two ground triangles).
+TOLERANCE_M = 1.5e-3
+#: Triangles longer than this (m) are far-ground planes around the scene, not occluders of
+#: anything in it: the map's extent leaves them out (points off the map are lit).
+OCCLUDER_MAX_EXTENT_M = 100.0
+#: Rays cast per chunk while building the map (bounds the temporary memory).
+BUILD_CHUNK = 1 << 20
+
+CastFn = Callable[[NDArray[np.float32], NDArray[np.float32]],
+                  tuple[NDArray[np.float32], NDArray[np.int64], NDArray[np.float32]]]
+
+
+class ShadowMap:
+    """Topmost surface towards the sun on a grid of parallel sun rays.
+
+    Args:
+        cast: a ray cast ``(origins, directions) -> (t, triangle ids, normals)`` (``t`` inf
+            on a miss), e.g. :meth:`agrivision.sim.render.Renderer.cast`.
+        vertices: ``(V, 3)`` scene vertices (m).
+        triangles: ``(T, 3)`` vertex indices.
+        sun_direction: ``(3,)`` vector towards the sun.
+        texel_m: grid spacing on the plane normal to the sun (m, > 0).
+        max_texels: the spacing grows beyond ``texel_m`` where the scene would need more.
+    """
+
+    def __init__(self, cast: CastFn, vertices: NDArray[np.float32], triangles: NDArray[np.int32],
+                 sun_direction: NDArray[np.floating], texel_m: float, max_texels: int = 8_000_000
+                 ) -> None:
+        if not texel_m > 0:
+            raise ConfigError(f"shadow_texel_m: expected > 0 m, got {texel_m}")
+        s = np.asarray(sun_direction, np.float64)
+        s = s / np.linalg.norm(s)
+        # Map axes: e_a horizontal and across the sun's azimuth, e_b completing the frame.
+        e_a = np.cross([0.0, 0.0, 1.0], s)
+        e_a = e_a / np.linalg.norm(e_a) if np.linalg.norm(e_a) > 1e-9 else np.array([1.0, 0.0, 0.0])
+        e_b = np.cross(s, e_a)
+        #: Rows a, b, h: map coordinates and height towards the sun of a field point.
+        self.basis = np.stack([e_a, e_b, s])
+
+        corners = vertices[triangles]
+        occluders = np.ptp(corners, axis=1).max(axis=1) <= OCCLUDER_MAX_EXTENT_M
+        pts = corners[occluders].reshape(-1, 3).astype(np.float64)
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        box = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+        abh = box @ self.basis.T
+        texel = float(texel_m)
+        origin_ab = abh[:, :2].min(axis=0) - texel
+        extent = abh[:, :2].max(axis=0) + texel - origin_ab
+        if np.prod(np.ceil(extent / texel) + 1) > max_texels:
+            texel = float(np.sqrt(np.prod(extent) / max_texels)) * 1.01
+        self.texel_m = texel
+        self.origin_ab = origin_ab
+        n_a, n_b = (np.ceil(extent / texel).astype(int) + 1)
+        top = float(abh[:, 2].max()) + 1.0  # rays start 1 m above the scene's highest corner
+
+        a = origin_ab[0] + texel * np.arange(n_a)
+        height = np.empty((n_b, n_a), np.float32)
+        rows_per_chunk = max(1, BUILD_CHUNK // n_a)
+        direction = np.broadcast_to((-s).astype(np.float32), (rows_per_chunk * n_a, 3))
+        for j0 in range(0, n_b, rows_per_chunk):
+            b = origin_ab[1] + texel * np.arange(j0, min(n_b, j0 + rows_per_chunk))
+            grid = (a[None, :, None] * e_a + b[:, None, None] * e_b + top * s).reshape(-1, 3)
+            t, _, _ = cast(grid.astype(np.float32), direction[: len(grid)])
+            # A miss: nothing on that sun ray, so whatever a camera sees there is lit.
+            height[j0: j0 + len(b)] = np.where(np.isfinite(t), top - t, -np.inf).reshape(len(b), n_a)
+        self.height = height
+        self._basis32 = self.basis.T.astype(np.float32)
+        self._origin32 = origin_ab.astype(np.float32)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """``(n_b, n_a)`` texels."""
+        return (self.height.shape[0], self.height.shape[1])
+
+    def lit(self, points: NDArray[np.float32], normals: NDArray[np.float32]) -> NDArray[np.bool_]:
+        """``(N,)`` True where the sun reaches the surface points.
+
+        Args:
+            points: ``(N, 3)`` points on the scene's surfaces (m, field frame).
+            normals: ``(N, 3)`` unit normals of those surfaces (either side).
+        """
+        abh = np.asarray(points, np.float32) @ self._basis32
+        nab = np.asarray(normals, np.float32) @ self._basis32
+        n_b, n_a = self.shape
+        uv = (abh[:, :2] - self._origin32) * np.float32(1.0 / self.texel_m)
+        ij = np.rint(uv).astype(np.int64)
+        i, j = ij[:, 0], ij[:, 1]
+        inside = (i >= 0) & (j >= 0) & (i < n_a) & (j < n_b)
+        top = np.take(self.height.ravel(), np.where(inside, j * n_a + i, 0))
+        # The point's own plane continued to the texel centre: n . (x - p) = 0 in (a, b, h),
+        # whichever side the normal faces. A surface seen there above it is an occluder.
+        offset = (ij - uv).astype(np.float32) * np.float32(self.texel_m)
+        n_h = np.where(np.abs(nab[:, 2]) > 1e-6, nab[:, 2], np.float32(1e-6))
+        plane = abh[:, 2] - (nab[:, 0] * offset[:, 0] + nab[:, 1] * offset[:, 1]) / n_h
+        return ~inside | (top <= plane + np.float32(TOLERANCE_M))
