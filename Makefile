@@ -55,7 +55,7 @@ lint: setup
 	$(BIN)/mypy src
 
 bench: setup
-	for b in sim_fps label_projection guidance_ms crop_lines_ms segmentation_fps voxel_map; do \
+	for b in sim_fps label_projection guidance_ms crop_lines_ms segmentation_fps voxel_map batch_throughput; do \
 		$(BIN)/python benchmarks/$$b.py || exit 1; done
 
 clean:

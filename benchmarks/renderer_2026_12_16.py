@@ -10,7 +10,9 @@ import numpy as np
 import open3d as o3d
 
 from agrivision.geometry import SE3, PinholeCamera
-from agrivision.sim.render import GAMMA_LUT, SHADOW_EPSILON_M, Lighting, Renderer, SensorModel
+from agrivision.sim.render import DISPLAY_GAMMA, SHADOW_EPSILON_M, Lighting, Renderer, SensorModel
+
+GAMMA_LUT = (255.0 * np.linspace(0.0, 1.0, 16384) ** (1.0 / DISPLAY_GAMMA)).astype(np.float32)
 
 
 def render_2026_12_16(renderer: Renderer, camera: PinholeCamera, world_from_optical: SE3,

@@ -13,7 +13,17 @@ import sys
 
 import typer
 
-from agrivision.cli import croplines, data, experiments, learn, mapping, rowfollow, sim, stalks  # noqa: F401  (registers)
+from agrivision.cli import (  # noqa: F401  (registers)
+    batch,
+    croplines,
+    data,
+    experiments,
+    learn,
+    mapping,
+    rowfollow,
+    sim,
+    stalks,
+)
 from agrivision.cli.app import EXIT_INTERRUPTED, EXIT_USER_ERROR, app
 from agrivision.errors import AgrivisionError
 

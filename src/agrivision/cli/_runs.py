@@ -42,8 +42,8 @@ class Ticker:
             self._bar.update(self._task, completed=done, total=total, **fields)
 
     def note(self, line: str) -> None:
-        if self._bar is not None:
-            self._bar.console.print(line)
+        if self._bar is not None:  # as given: paths and error text may hold [brackets], not markup
+            self._bar.console.print(line, markup=False, highlight=False, soft_wrap=True)
 
 
 @contextmanager

@@ -22,7 +22,6 @@ import cv2
 import numpy as np
 import open3d as o3d
 from numpy.typing import NDArray
-from scipy.special import erfinv
 
 from agrivision.classes import BACKGROUND as CLASS_BACKGROUND
 from agrivision.errors import ConfigError, GeometryError
@@ -41,12 +40,10 @@ NO_STRIP = -1
 SHADOW_EPSILON_M = 1e-3
 #: Display gamma applied after linear shading (images look like a camera's, not linear).
 DISPLAY_GAMMA = 2.2
-#: Linear radiance [0, 1] -> 8-bit grey level with gamma, sampled finely enough that the
-#: quantisation (< 0.1 grey level in the darks) stays below the sensor noise.
-GAMMA_LUT = (255.0 * np.linspace(0.0, 1.0, 16384) ** (1.0 / DISPLAY_GAMMA)).astype(np.float32)
-#: Standard normal quantiles at the centres of 65536 equal-probability bins: a draw of a
-#: uniform 16-bit integer looked up here is normal to well below a grey level.
-NORMAL_LUT = (np.sqrt(2.0) * erfinv(2.0 * (np.arange(65536) + 0.5) / 65536 - 1.0)).astype(np.float32)
+#: Sensor noise comes from a bank of normal draws (:meth:`Renderer._noise`) of at least this
+#: many values, drawn from this seed.
+NOISE_BANK_MIN = 1 << 22
+NOISE_BANK_SEED = 20261217
 
 
 @dataclass
@@ -226,6 +223,7 @@ class Renderer:
         )
         self._ray_cache: dict[PinholeCamera, NDArray[np.float32]] = {}
         self._shadow_maps: dict[tuple[object, ...], ShadowMap] = {}
+        self._noise_bank = np.empty(0, np.float32)
         # Per-triangle tables with one more row for rays that miss (the sky), so a rendering
         # is one gather per output instead of a gather and a select.
         self._albedo = np.vstack([np.column_stack([scene.albedo_rgb, scene.albedo_nir]),
@@ -255,6 +253,22 @@ class Renderer:
         prim[~np.isfinite(t_hit)] = -1
         return t_hit, prim, out["primitive_normals"].numpy()
 
+    def _cast_view(self, d_opt: NDArray[np.float32], world_from_optical: SE3
+                   ) -> tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.float32],
+                              NDArray[np.intp], NDArray[np.float32]]:
+        """One camera's primary rays: origin ``(3,)``, world directions ``(N, 3)``, distances,
+        table rows (the triangle id; misses get the tables' last row, the sky) and normals."""
+        rays = np.empty((len(d_opt), 6), np.float32)
+        origin = world_from_optical.translation.astype(np.float32)
+        rays[:, :3] = origin
+        d_world = np.dot(d_opt, world_from_optical.rotation.T.astype(np.float32))
+        rays[:, 3:] = d_world
+        out = self._raycaster.cast_rays(o3d.core.Tensor.from_numpy(rays), nthreads=self.threads)
+        # Open3D marks a miss with INVALID_ID (2^32 - 1): clipping it to the triangle count
+        # points it at the sky row without a select.
+        idx = np.minimum(out["primitive_ids"].numpy(), np.uint32(self.scene.n_triangles)).astype(np.intp)
+        return origin, d_world, out["t_hit"].numpy(), idx, out["primitive_normals"].numpy()
+
     def render(
         self,
         camera: PinholeCamera,
@@ -274,23 +288,20 @@ class Renderer:
         """
         h, w = camera.height, camera.width
         d_opt = self._optical_rays(camera)
-        d_world = d_opt @ world_from_optical.rotation.T.astype(np.float32)
-        origin = world_from_optical.translation.astype(np.float32)
-        t_hit, prim, normals = self.cast(np.broadcast_to(origin, d_world.shape), d_world)
-        hit = prim >= 0
-        # Misses index the tables' last row: the sky's class, instance, strip and material.
-        idx = np.where(hit, prim, self.scene.n_triangles)
+        origin, d_world, t_hit, idx, normals = self._cast_view(d_opt, world_from_optical)
+        hit = idx < self.scene.n_triangles
 
         depth = np.where(hit, t_hit * d_opt[:, 2], np.float32(0.0))
         # Two-sided surfaces: turn each normal towards the camera.
         flip = np.where(np.einsum("ij,ij->i", normals, d_world) > 0, np.float32(-1.0), np.float32(1.0))
         sun_dir = lighting.sun_direction.astype(np.float32)
-        cos_sun = np.maximum((normals @ sun_dir) * flip, np.float32(0.0)) * hit
+        cos_sun = np.maximum(np.dot(normals, sun_dir) * flip, np.float32(0.0)) * hit
         lit = cos_sun > 0
         if lighting.shadows and np.any(lit):
             if lighting.shadow_texel_m > 0:
-                points = origin + d_world * np.where(hit, t_hit, np.float32(0.0))[:, None]
-                lit &= self._shadow_map(sun_dir, lighting.shadow_texel_m).lit(points, normals)
+                shadow_map = self._shadow_map(sun_dir, lighting.shadow_texel_m)
+                distance = np.where(hit, t_hit, np.float32(0.0))
+                lit &= shadow_map.lit_along_rays(origin, d_world, distance, normals)
             else:
                 sel = np.flatnonzero(lit)
                 rays = np.empty((sel.size, 6), np.float32)
@@ -310,7 +321,7 @@ class Renderer:
         radiance[~hit] = (*lighting.sky_rgb, lighting.sky_nir)
         image = self._expose(radiance.reshape(h, w, 4), sensor, rng)
         return Rendering(
-            rgb=np.ascontiguousarray(image[..., :3]), nir=np.ascontiguousarray(image[..., 3]),
+            rgb=cv2.cvtColor(image, cv2.COLOR_RGBA2RGB), nir=cv2.extractChannel(image, 3),
             depth=depth.reshape(h, w),
             class_id=np.take(self._class_id, idx).reshape(h, w),
             instance_id=np.take(self._instance_id, idx).reshape(h, w),
@@ -332,14 +343,8 @@ class Renderer:
                       ) -> tuple[NDArray[np.uint8], NDArray[np.int16]]:
         """Class and strip masks only (one ray cast, no shading): ``(H, W)`` uint8, int16."""
         h, w = camera.height, camera.width
-        d_world = self._optical_rays(camera) @ world_from_optical.rotation.T.astype(np.float32)
-        origin = world_from_optical.translation.astype(np.float32)
-        _, prim, _ = self.cast(np.broadcast_to(origin, d_world.shape), d_world)
-        hit = prim >= 0
-        idx = np.where(hit, prim, 0)
-        cls = np.where(hit, self.scene.class_id[idx], CLASS_BACKGROUND).astype(np.uint8)
-        strip = np.where(hit, self.scene.strip[idx], NO_STRIP).astype(np.int16)
-        return cls.reshape(h, w), strip.reshape(h, w)
+        *_, idx, _ = self._cast_view(self._optical_rays(camera), world_from_optical)
+        return np.take(self._class_id, idx).reshape(h, w), np.take(self._strip, idx).reshape(h, w)
 
     def render_stereo(
         self,
@@ -366,22 +371,36 @@ class Renderer:
         cos_in = np.abs(np.einsum("ij,ij->i", normals, d_world))
         return np.where(hit, np.float32(flash) * cos_in / (r * r), np.float32(0.0)).astype(np.float32)
 
-    @staticmethod
-    def _expose(linear: NDArray[np.float32], sensor: SensorModel | None,
+    def _expose(self, linear: NDArray[np.float32], sensor: SensorModel | None,
                 rng: np.random.Generator | None) -> NDArray[np.uint8]:
+        """Linear radiance ``(H, W, C)`` -> 8-bit image: exposure, display gamma, blur, noise."""
         gain = 1.0 if sensor is None else sensor.exposure
-        # Gamma through a lookup table: the power function per pixel costs more than the cast.
-        index = np.minimum(np.maximum(linear * np.float32(gain * (GAMMA_LUT.size - 1)), np.float32(0.0)),
-                           np.float32(GAMMA_LUT.size - 1)).astype(np.int32)
-        img = np.take(GAMMA_LUT, index)
+        # Radiance is never negative; above 1 it saturates in the final conversion.
+        img = cv2.pow(linear, 1.0 / DISPLAY_GAMMA)
         if sensor is not None and sensor.blur_sigma_px > 0:
             img = cv2.GaussianBlur(img, (0, 0), sensor.blur_sigma_px)
-        if sensor is not None and sensor.noise_sigma > 0:
-            if rng is None:
-                raise ConfigError("render: a random generator is needed for sensor noise")
-            # Normal noise from 16-bit uniform draws through the inverse CDF (a third of the
-            # cost of standard_normal); cv2.add rounds and saturates to uint8 in one pass.
-            draws = rng.integers(0, NORMAL_LUT.size, img.shape, dtype=np.uint16)
-            noise = np.take(NORMAL_LUT * np.float32(sensor.noise_sigma), draws)
-            return cv2.add(img, noise, dtype=cv2.CV_8U)
-        return cv2.add(img, np.zeros_like(img), dtype=cv2.CV_8U)
+        scale = 255.0 * gain ** (1.0 / DISPLAY_GAMMA)
+        if sensor is None or sensor.noise_sigma == 0:
+            return cv2.convertScaleAbs(img, alpha=scale)
+        if rng is None:
+            raise ConfigError("render: a random generator is needed for sensor noise")
+        # One pass: round(scale * img + sigma * noise) saturated to [0, 255].
+        noise = self._noise(img.shape, rng)
+        return cv2.addWeighted(img, scale, noise, float(sensor.noise_sigma), 0.0, dtype=cv2.CV_8U)
+
+    def _noise(self, shape: tuple[int, ...], rng: np.random.Generator) -> NDArray[np.float32]:
+        """Standard normal noise of ``shape``: a window of the renderer's noise bank at an
+        offset drawn from ``rng``.
+
+        A fresh ``standard_normal`` per frame cost more than all the shading (6-18 ms for
+        640x480x4). Within a frame the window's values are independent normal draws; frames
+        share the bank at different offsets, so the same ``rng`` seed gives the same images
+        and another seed other noise. The bank holds at least 4 frames, drawn once from a
+        fixed seed.
+        """
+        n = int(np.prod(shape))
+        if self._noise_bank.size < 4 * n:
+            bank_rng = np.random.default_rng(NOISE_BANK_SEED)
+            self._noise_bank = bank_rng.standard_normal(max(4 * n, NOISE_BANK_MIN), np.float32)
+        start = int(rng.integers(0, self._noise_bank.size - n + 1))
+        return self._noise_bank[start: start + n].reshape(shape)

@@ -93,7 +93,10 @@ class ShadowMap:
             height[j0: j0 + len(b)] = np.where(np.isfinite(t), top - t, -np.inf).reshape(len(b), n_a)
         self.height = height
         self._basis32 = self.basis.T.astype(np.float32)
-        self._origin32 = origin_ab.astype(np.float32)
+        # Field point -> (texel column, texel row, height towards the sun in m): p @ _to_grid + offset.
+        self._to_grid = (self.basis.T / np.array([texel, texel, 1.0])).astype(np.float32)
+        self._to_grid = np.ascontiguousarray(self._to_grid.T)  # applied as _to_grid @ points.T
+        self._grid_offset = np.array([-origin_ab[0] / texel, -origin_ab[1] / texel, 0.0], np.float32)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -107,17 +110,36 @@ class ShadowMap:
             points: ``(N, 3)`` points on the scene's surfaces (m, field frame).
             normals: ``(N, 3)`` unit normals of those surfaces (either side).
         """
-        abh = np.asarray(points, np.float32) @ self._basis32
-        nab = np.asarray(normals, np.float32) @ self._basis32
+        grid = np.dot(self._to_grid, np.asarray(points, np.float32).T) + self._grid_offset[:, None]
+        return self._lit(grid, normals)
+
+    def lit_along_rays(self, origin: NDArray[np.float32], directions: NDArray[np.float32],
+                       distance: NDArray[np.float32], normals: NDArray[np.float32]) -> NDArray[np.bool_]:
+        """:meth:`lit` for the points ``origin + distance * directions`` (a camera's hits),
+        without forming them: ``(3,)``, ``(N, 3)``, ``(N,)``, ``(N, 3)`` -> ``(N,)``."""
+        grid = np.dot(self._to_grid, directions.T)
+        grid *= distance
+        grid += (np.dot(self._to_grid, np.asarray(origin, np.float32)) + self._grid_offset)[:, None]
+        return self._lit(grid, normals)
+
+    def _lit(self, grid: NDArray[np.float32], normals: NDArray[np.float32]) -> NDArray[np.bool_]:
+        """Lit flags from grid coordinates ``(3, N)``: texel column, row, height (m)."""
         n_b, n_a = self.shape
-        uv = (abh[:, :2] - self._origin32) * np.float32(1.0 / self.texel_m)
-        ij = np.rint(uv).astype(np.int64)
-        i, j = ij[:, 0], ij[:, 1]
-        inside = (i >= 0) & (j >= 0) & (i < n_a) & (j < n_b)
-        top = np.take(self.height.ravel(), np.where(inside, j * n_a + i, 0))
+        # Rows of (3, N) arrays are contiguous: every step below streams through memory.
+        # Points off the map take its border texels, which are empty (one texel of margin
+        # around every occluder): lit, as nothing can shadow them.
+        i = np.clip(np.rint(grid[0]), 0, n_a - 1)
+        j = np.clip(np.rint(grid[1]), 0, n_b - 1)
+        top = np.take(self.height.ravel(), (j * n_a + i).astype(np.intp))
         # The point's own plane continued to the texel centre: n . (x - p) = 0 in (a, b, h),
         # whichever side the normal faces. A surface seen there above it is an occluder.
-        offset = (ij - uv).astype(np.float32) * np.float32(self.texel_m)
-        n_h = np.where(np.abs(nab[:, 2]) > 1e-6, nab[:, 2], np.float32(1e-6))
-        plane = abh[:, 2] - (nab[:, 0] * offset[:, 0] + nab[:, 1] * offset[:, 1]) / n_h
-        return ~inside | (top <= plane + np.float32(TOLERANCE_M))
+        n_a_, n_b_, n_h = np.dot(self._basis32.T, np.asarray(normals, np.float32).T)
+        n_h[np.abs(n_h) < 1e-6] = 1e-6
+        i -= grid[0]
+        i *= n_a_
+        j -= grid[1]
+        j *= n_b_
+        i += j
+        i *= np.float32(self.texel_m)
+        i /= n_h
+        return top <= grid[2] - i + np.float32(TOLERANCE_M)
