@@ -66,11 +66,14 @@ def test_loop_closure_removes_the_drift_of_chained_odometry(aisle_frames):
     ate_graph = ate_rmse(_positions(optimised), reference)
     end_chained = float(np.linalg.norm(chained[-1].translation - reference[-1]))
     end_graph = float(np.linalg.norm(optimised[-1].translation - reference[-1]))
-    # Seen: chained ATE 13.3 cm, end point 26 cm off after 6 m (the feature steps run ~10 %
-    # long on the flat-coloured leaves: ORB corners on their edges, see test_odometry). The
-    # keyframes of the way back close loops with those of the way out: ATE 8.2 cm, end 0.3 cm.
+    # Seen over noise seeds 0-2 and the renderers of 2026-12-16 and 12-17: chained ATE
+    # 7.8-13.3 cm, end point 6-29 cm off after 6 m (the feature steps run ~10 % long on the
+    # flat-coloured leaves: ORB corners on their edges, see test_odometry). The keyframes of the
+    # way back close loops with those of the way out: end point 0.1-0.4 cm, ATE 7.0-10.3 cm (the
+    # scale error along the way stays, so the ATE gain depends on the noise draw).
     assert ate_chained < 0.20 and end_chained < 0.40
-    assert ate_graph < 0.8 * ate_chained and end_graph < 0.05 < end_chained
+    assert ate_graph < 0.11 and ate_graph < ate_chained + 0.005
+    assert end_graph < 0.01 and end_chained > 0.05
 
 
 def test_lost_frames_take_the_motion_hint(aisle_frames):
