@@ -123,6 +123,19 @@ class GnssConfig(StageConfig):
         0.0, ge=0.0, description="local linear smoothing of fixes and headings for label poses "
         "(0 = raw fixes as seed 1; ours)"
     )
+    fusion: Literal["none", "kalman", "rts"] = Field(
+        "none", description="fuse fixes, heading and wheel odometry: 'kalman' forward filter (online), "
+        "'rts' Rauch-Tung-Striebel smoother (offline labelling); 'none' = raw or smoothed fixes (ours)")
+    fusion_accel_sigma: float = Field(0.5, gt=0.0, description="fusion: white acceleration of the "
+                                      "constant-velocity model (m/s^2)")
+    fusion_yaw_accel_sigma: float = Field(0.5, gt=0.0, description="fusion: white angular acceleration "
+                                          "of the heading model (rad/s^2)")
+    odometry_speed_sigma: float = Field(0.01, gt=0.0, description="fusion: wheel-odometry velocity noise "
+                                        "(m/s)")
+    odometry_yaw_rate_sigma_deg: float = Field(1.0, gt=0.0, description="fusion: wheel-odometry yaw-rate "
+                                               "noise (deg/s)")
+    outlier_gate: float = Field(16.3, gt=0.0, description="fusion: squared Mahalanobis distance of an "
+                                "innovation beyond which a fix / heading is rejected (chi2 3 dof 99.9 %)")
 
 
 class SyncConfig(StageConfig):
@@ -164,6 +177,9 @@ class FieldModelConfig(StageConfig):
     fit_window_m: float = Field(6.0, gt=0.0,
                                 description="centre-line length used for the local linear fit "
                                 "(not given in seed 1; ours)")
+    fit_neighbour_rows: int = Field(0, ge=0, le=10, description="rows on each side whose survey points "
+                                    "join the local fit (parallel rows at the row map's spacing; ours, "
+                                    "0 = the nearest row alone as seed 1)")
     crop_rows: int = Field(3, ge=1, description="crop rows labelled (the 3 middle rows)")
     lanes: int = Field(2, ge=0, description="lanes labelled (the 2 middle lanes)")
 

@@ -23,7 +23,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from agrivision.classes import CROP, LANE
 from agrivision.errors import GeometryError
-from agrivision.geometry.lines import fit_line_lstsq
+from agrivision.geometry.lines import Line2D, fit_line_lstsq
 from agrivision.geometry.transforms import wrap_angle
 from agrivision.io.rowmap import RowMap
 
@@ -134,7 +134,7 @@ def _distance_to_polyline(points: FloatArray, q: FloatArray) -> tuple[float, Flo
 
 
 def fit_local_row(rowmap: RowMap, xy: ArrayLike, yaw: float, window_m: float = 3.0,
-                  max_distance_m: float | None = None) -> LocalRow:
+                  max_distance_m: float | None = None, neighbour_rows: int = 0) -> LocalRow:
     """Fit the centre line of the row nearest to ``xy`` locally (seed 1 Sec. III-A).
 
     Args:
@@ -145,6 +145,11 @@ def fit_local_row(rowmap: RowMap, xy: ArrayLike, yaw: float, window_m: float = 3
             centre line enter the fit (at least the two nearest are always used).
         max_distance_m: refuse rows farther than this (default: the row map's lane spacing,
             else 2 m): the robot is not in this field.
+        neighbour_rows: also fit the survey points of this many rows on each side (ours): one
+            direction for all (rows are parallel locally) and the nearest row's offset averaged
+            with each neighbour's shifted by a whole number of the row map's lane spacing (rows
+            sown in one pass at a fixed spacing). Survey noise on the fitted line falls with the
+            square root of the points used; a field whose spacing varies should keep 0.
 
     Raises:
         GeometryError: no row within ``max_distance_m`` (names the position and distance).
@@ -170,9 +175,48 @@ def fit_local_row(rowmap: RowMap, xy: ArrayLike, yaw: float, window_m: float = 3
         use = np.zeros(len(pts), bool)
         use[np.argsort(near)[:2]] = True
     line = fit_line_lstsq(pts[use])
-    direction = line.direction
+    used = int(use.sum())
+    normal, offset = line.normal, float(line.normal @ pts[use].mean(axis=0))
+    spacing = rowmap.lane_spacing_m
+    if neighbour_rows > 0 and spacing:
+        normal, offset, used = _fit_parallel_rows(rowmap, pts[use], line, foot, window_m, neighbour_rows,
+                                                  spacing)
+    direction = np.array([normal[1], -normal[0]])
     if direction @ np.array([np.cos(yaw), np.sin(yaw)]) < 0:
         direction = -direction
-    origin = q - line.signed_distance(q) * line.normal
+    origin = q - (normal @ q - offset) * normal
     return LocalRow(row_id=row.row_id, origin=origin, direction=direction,
-                    crop_width_m=row.crop_width_m, distance_m=dist, points_used=int(use.sum()))
+                    crop_width_m=row.crop_width_m, distance_m=dist, points_used=used)
+
+
+def _fit_parallel_rows(rowmap: RowMap, own: FloatArray, line: Line2D, foot: FloatArray, window_m: float,
+                       neighbours: int, spacing: float) -> tuple[FloatArray, float, int]:
+    """Unit normal, offset ``normal . p`` of the nearest row, and points used, from the nearest
+    row's windowed points ``own`` and those of up to ``neighbours`` rows on each side."""
+    along_dir = line.direction
+    groups = [own]
+    for other in rowmap.rows:
+        pts = other.points[:, :2]
+        rel = pts - foot
+        across = rel @ line.normal
+        k = int(np.round(np.median(across) / spacing))
+        if k == 0 or abs(k) > neighbours:
+            continue
+        near = np.abs(rel @ along_dir) <= window_m / 2
+        if near.sum() >= 2:
+            groups.append(pts[near])
+    # One direction for all: the principal axis of the rows' points, each row centred on its mean.
+    centred = np.concatenate([g - g.mean(axis=0) for g in groups])
+    _, _, vt = np.linalg.svd(centred, full_matrices=False)
+    direction = vt[0]
+    normal = np.array([-direction[1], direction[0]])
+    if normal @ line.normal < 0:
+        normal = -normal
+    own_offset = float(normal @ own.mean(axis=0))
+    estimates, weights = [], []
+    for g in groups:
+        c = float(normal @ g.mean(axis=0))
+        k = np.round((c - own_offset) / spacing)
+        estimates.append(c - k * spacing)
+        weights.append(len(g))
+    return normal, float(np.average(estimates, weights=weights)), int(sum(weights))

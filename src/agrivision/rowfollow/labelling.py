@@ -27,6 +27,7 @@ from agrivision.io.rowmap import RowMap
 from agrivision.rowfollow.fieldmodel import FieldModel, fit_local_row
 from agrivision.rowfollow.labels import LabelProjector
 from agrivision.sources.frames import Frame, FrameSource, PoseSpec, SkippedFrame, frame_source
+from agrivision.sources.pose_fusion import FusionNoise
 
 Attitude = Literal["none", "imu"]
 
@@ -46,6 +47,8 @@ class FrameLabel:
         roll_rad, pitch_rad: base attitude over the imaged ground used for the projection.
         source: ``"gnss"`` or ``"none"`` (perfect alignment assumed).
         row_id: the row the model was placed on (-1 without GNSS).
+        base_xy, base_yaw: the base pose (map frame) the labels were projected from (NaN
+            without GNSS).
     """
 
     index: int
@@ -59,6 +62,8 @@ class FrameLabel:
     pitch_rad: float
     source: str
     row_id: int
+    base_xy: tuple[float, float] = (float("nan"), float("nan"))
+    base_yaw: float = float("nan")
 
 
 def gnss_pose_spec(config: AgrivisionConfig, rowmap: RowMap) -> PoseSpec:
@@ -70,7 +75,9 @@ def gnss_pose_spec(config: AgrivisionConfig, rowmap: RowMap) -> PoseSpec:
     return PoseSpec(gnss_topic=config.topics.gnss, heading_topic=config.topics.heading,
                     origin=rowmap.origin, lever_arm_m=gnss.lever_arm_m,
                     antenna_yaw_rad=float(np.radians(gnss.antenna_yaw_deg)),
-                    smoothing_window_s=gnss.smoothing_window_s)
+                    smoothing_window_s=gnss.smoothing_window_s,
+                    fusion=FusionNoise.from_config(gnss, config.sync.max_gap_s),
+                    fusion_odometry_topic=config.topics.odometry)
 
 
 @dataclass
@@ -157,7 +164,8 @@ class LabelRunner:
             arm = np.asarray(self.config.gnss.lever_arm_m, dtype=np.float64)
             xy = xy + (rpy_to_matrix(0.0, 0.0, yaw) @ arm - rpy_to_matrix(*world_attitude, yaw) @ arm)[:2]
         assert self.rowmap is not None
-        local = fit_local_row(self.rowmap, xy, yaw, self.config.field_model.fit_window_m)
+        fm = self.config.field_model
+        local = fit_local_row(self.rowmap, xy, yaw, fm.fit_window_m, neighbour_rows=fm.fit_neighbour_rows)
         offset, deviation = local.robot_pose(xy, yaw)
         roll = pitch = 0.0
         if self.attitude == "imu" and world_attitude is not None:
@@ -165,7 +173,7 @@ class LabelRunner:
         projector.model = self._model(local.crop_width_m)
         mask = projector.project(offset, deviation, roll, pitch)
         return FrameLabel(frame.index, frame.stamp_ns, frame.name, mask, image, offset, deviation, roll,
-                          pitch, "gnss", local.row_id)
+                          pitch, "gnss", local.row_id, (float(xy[0]), float(xy[1])), yaw)
 
     def _relative_attitude(self, world_attitude: tuple[float, float], xy: NDArray[np.float64],
                            yaw: float, row_dir: NDArray[np.float64]) -> tuple[float, float]:

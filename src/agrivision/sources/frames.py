@@ -70,6 +70,7 @@ from agrivision.io.masks import DEPTH_PNG_SCALE_M, read_depth_png, read_gray, re
 from agrivision.io.runs import MANIFEST_NAME, is_complete_run
 from agrivision.io.sync import DEFAULT_MAX_GAP_S, Trajectory, pose_at_ns, query_status
 from agrivision.io.trajectories import POSE_COLUMNS, read_trajectory
+from agrivision.sources.pose_fusion import FusionNoise
 from agrivision.sources.poses import (
     TimeSource,
     gnss_base_track,
@@ -184,8 +185,10 @@ class PoseSpec:
         trajectory_file: a TUM / CSV trajectory (:func:`agrivision.io.trajectories.read_trajectory`).
         tf_frames: ``(parent, child)`` of the TF tree, e.g. ``("map", "base_link")``, read from
             ``tf_topics`` (:func:`agrivision.sources.poses.tf_track`).
-        lever_arm_m, antenna_yaw_rad, smoothing_window_s: the GNSS track's parameters
+        lever_arm_m, antenna_yaw_rad, smoothing_window_s, fusion: the GNSS track's parameters
             (:func:`agrivision.sources.poses.gnss_base_track`).
+        fusion_odometry_topic: wheel odometry fused into the GNSS track (when ``fusion`` is
+            set and the bag has the topic; without it fixes and headings are fused alone).
     """
 
     topic: str | None = None
@@ -198,6 +201,8 @@ class PoseSpec:
     lever_arm_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     antenna_yaw_rad: float = 0.0
     smoothing_window_s: float = 0.0
+    fusion: FusionNoise | None = None
+    fusion_odometry_topic: str | None = None
 
     def __post_init__(self) -> None:
         given = [self.topic is not None, self.gnss_topic is not None, self.trajectory_file is not None,
@@ -348,9 +353,12 @@ class FrameSource:
                                key=self._stamp)
                 heads = sorted((m for m in bag.messages(spec.heading_topic) if isinstance(m, ImuSample)),
                                key=self._stamp)
+                wheels = None
+                if spec.fusion is not None and spec.fusion_odometry_topic in bag.topic_names:
+                    wheels = read_pose_topic(bag, spec.fusion_odometry_topic, time_source=self.time_source)
                 self.trajectory, dropped = gnss_base_track(
                     fixes, heads, spec.origin, spec.lever_arm_m, self.max_gap_s, spec.antenna_yaw_rad,
-                    spec.smoothing_window_s)
+                    spec.smoothing_window_s, spec.fusion, wheels)
                 self._load_dropped += [DroppedReading(spec.gnss_topic, t, why) for t, why in dropped]
             elif spec.trajectory_file is not None:
                 self.trajectory = read_trajectory(spec.trajectory_file)

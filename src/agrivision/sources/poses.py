@@ -37,6 +37,7 @@ from agrivision.io.bags import (
     TransformSample,
 )
 from agrivision.io.sync import Trajectory, pose_at_ns, query_status
+from agrivision.sources.pose_fusion import FusionNoise, fuse_gnss
 
 FloatArray = NDArray[np.float64]
 #: Associate by header stamps (default) or by bag receive times.
@@ -69,9 +70,27 @@ def smooth_track(times_s: FloatArray, values: FloatArray, window_s: float) -> Fl
     return out
 
 
+def odometry_steps(odometry: Trajectory, stamps_ns: NDArray[np.int64], max_gap_s: float) -> FloatArray:
+    """``(N, 3)`` wheel-odometry motion between consecutive stamps: forward and left (m) in the
+    base frame at the earlier stamp, and the yaw change (rad); NaN where the odometry cannot be
+    interpolated at either stamp (and in row 0)."""
+    pos, quat, ok = pose_at_ns(odometry, stamps_ns, max_gap_s)
+    steps = np.full((len(stamps_ns), 3), np.nan)
+    yaw = np.where(ok, 0.0, np.nan)
+    yaw[ok] = _yaw_of(quat[ok])
+    for k in range(1, len(stamps_ns)):
+        if ok[k - 1] and ok[k]:
+            c, s = np.cos(yaw[k - 1]), np.sin(yaw[k - 1])
+            d = pos[k, :2] - pos[k - 1, :2]
+            steps[k] = (c * d[0] + s * d[1], -s * d[0] + c * d[1],
+                        np.angle(np.exp(1j * (yaw[k] - yaw[k - 1]))))
+    return steps
+
+
 def gnss_base_track(fixes: Sequence[GnssFix], headings: Sequence[ImuSample], origin: LocalENU,
                     lever_arm_m: Sequence[float] = (0.0, 0.0, 0.0), max_gap_s: float = 0.5,
                     antenna_yaw: float = 0.0, smoothing_window_s: float = 0.0,
+                    fusion: FusionNoise | None = None, odometry: Trajectory | None = None,
                     ) -> tuple[Trajectory, list[tuple[int, str]]]:
     """Base-origin track (ENU) from GNSS fixes and dual-antenna headings.
 
@@ -84,6 +103,11 @@ def gnss_base_track(fixes: Sequence[GnssFix], headings: Sequence[ImuSample], ori
         antenna_yaw: heading offset of the antenna baseline in the base frame (rad).
         smoothing_window_s: local linear smoothing of positions and headings over this window
             (0 = raw fixes, as seed 1; see :func:`smooth_track`).
+        fusion: fuse fixes, headings and ``odometry`` by a Kalman filter / RTS smoother instead
+            (:func:`agrivision.sources.pose_fusion.fuse_gnss`; ``smoothing_window_s`` is then
+            not used). Outliers it rejects are returned with the dropped fixes; segments are
+            split at gaps longer than ``fusion.max_gap_s`` and never bridged.
+        odometry: wheel odometry (any frame; only its motion is used), for ``fusion``.
 
     Returns:
         The trajectory (``frame_id`` "enu", child "base_link"; flat: roll = pitch = 0) and the
@@ -126,8 +150,14 @@ def gnss_base_track(fixes: Sequence[GnssFix], headings: Sequence[ImuSample], ori
     yaw = yaw - antenna_yaw
     enu = origin.to_enu([fixes[k].lat for k in idx], [fixes[k].lon for k in idx],
                         [fixes[k].alt for k in idx])
-    smoothed = smooth_track(t_rel, np.column_stack([enu, yaw]), smoothing_window_s)
-    enu, yaw = smoothed[:, :3], smoothed[:, 3]
+    if fusion is not None:
+        steps = None if odometry is None else odometry_steps(odometry, f_t[idx], max_gap_s)
+        fused = fuse_gnss(t_rel, enu, yaw, fusion, steps)
+        enu, yaw = fused.positions, fused.yaw
+        dropped += [(int(f_t[idx[k]]), why) for k, why in fused.rejected]
+    else:
+        smoothed = smooth_track(t_rel, np.column_stack([enu, yaw]), smoothing_window_s)
+        enu, yaw = smoothed[:, :3], smoothed[:, 3]
     base = remove_lever_arm(enu, lever_arm_m, yaw)
     quats = np.array([SE3.from_rpy(yaw=float(y)).quat for y in yaw])
     return Trajectory(t_rel, base, quats, frame_id="enu", child_frame_id="base_link",
