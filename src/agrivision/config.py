@@ -180,6 +180,9 @@ class FieldModelConfig(StageConfig):
     fit_neighbour_rows: int = Field(0, ge=0, le=10, description="rows on each side whose survey points "
                                     "join the local fit (parallel rows at the row map's spacing; ours, "
                                     "0 = the nearest row alone as seed 1)")
+    ground: Literal["plane", "survey"] = Field(
+        "plane", description="where labels are laid: 'plane' through the robot (seed 1), 'survey' the "
+        "ground interpolated from the row survey's heights (ours; the plane where it has none)")
     crop_rows: int = Field(3, ge=1, description="crop rows labelled (the 3 middle rows)")
     lanes: int = Field(2, ge=0, description="lanes labelled (the 2 middle lanes)")
 

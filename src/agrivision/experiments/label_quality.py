@@ -12,7 +12,8 @@ Beyond the paper: ``with_gnss_smoothed`` smooths the RTK track over 2 s before p
 ``with_gnss_fused`` fuses fixes, heading and wheel odometry by a Kalman filter and a
 Rauch-Tung-Striebel smoother (:mod:`agrivision.sources.pose_fusion`), and
 ``with_gnss_fused_rows`` also fits the local row on the survey points of the rows beside it
-(``field_model.fit_neighbour_rows``). Each variant also reports
+(``field_model.fit_neighbour_rows``); on ``hills``, ``*_terrain`` lays the model on the ground
+interpolated from the survey's heights (``field_model.ground = "survey"``). Each variant also reports
 the error of the label pose relative to the row (``lateral_mae_m``, ``yaw_mae_deg``).
 """
 
@@ -117,6 +118,10 @@ def run(out: str | Path, quick: bool = False, seed: int = 0) -> Iterator[str]:
             variants["with_gnss_smoothed_imu"] = (smoothed, True, "imu")
             variants["with_gnss_fused_imu"] = (fused, True, "imu")
             variants["with_gnss_fused_rows_imu"] = (fused_rows, True, "imu")
+            terrain = fused_rows.model_copy(update={"field_model": fused_rows.field_model.model_copy(
+                update={"ground": "survey"})})
+            variants["with_gnss_fused_rows_terrain"] = (terrain, True, "none")
+            variants["with_gnss_fused_rows_terrain_imu"] = (terrain, True, "imu")
         metrics[name] = {}
         for variant, (cfg, use_gnss, attitude) in variants.items():
             runner = LabelRunner(cfg, rowmap, use_gnss=use_gnss, attitude=attitude)

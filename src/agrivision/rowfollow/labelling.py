@@ -26,6 +26,7 @@ from agrivision.geometry.transforms import SE3, matrix_to_rpy
 from agrivision.io.rowmap import RowMap
 from agrivision.rowfollow.fieldmodel import FieldModel, fit_local_row
 from agrivision.rowfollow.labels import LabelProjector
+from agrivision.rowfollow.terrain import SurveyedSurface
 from agrivision.sources.frames import Frame, FrameSource, PoseSpec, SkippedFrame, frame_source
 from agrivision.sources.pose_fusion import FusionNoise
 
@@ -99,6 +100,7 @@ class LabelRunner:
 
     #: The image role read.
     roles: tuple[str, ...] = ("rgb",)
+    _surveyed: SurveyedSurface | bool | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         if self.use_gnss and self.rowmap is None:
@@ -168,12 +170,42 @@ class LabelRunner:
         local = fit_local_row(self.rowmap, xy, yaw, fm.fit_window_m, neighbour_rows=fm.fit_neighbour_rows)
         offset, deviation = local.robot_pose(xy, yaw)
         roll = pitch = 0.0
-        if self.attitude == "imu" and world_attitude is not None:
-            roll, pitch = self._relative_attitude(world_attitude, xy, yaw, local.direction)
         projector.model = self._model(local.crop_width_m)
-        mask = projector.project(offset, deviation, roll, pitch)
+        surface = self._surface()
+        if surface is not None:
+            mask = projector.project_on_surface(self._world_from_base(surface, xy, yaw, world_attitude),
+                                                local, surface)
+        else:
+            if self.attitude == "imu" and world_attitude is not None:
+                roll, pitch = self._relative_attitude(world_attitude, xy, yaw, local.direction)
+            mask = projector.project(offset, deviation, roll, pitch)
         return FrameLabel(frame.index, frame.stamp_ns, frame.name, mask, image, offset, deviation, roll,
                           pitch, "gnss", local.row_id, (float(xy[0]), float(xy[1])), yaw)
+
+    def _surface(self) -> SurveyedSurface | None:
+        """The surveyed ground when the labels are laid on it (``field_model.ground = "survey"``
+        and a survey with heights), else None: the plane through the robot."""
+        if self.config.field_model.ground != "survey" or self.rowmap is None:
+            return None
+        if self._surveyed is None:
+            self._surveyed = SurveyedSurface.from_rowmap(self.rowmap) or False
+        return self._surveyed or None
+
+    def _world_from_base(self, surface: SurveyedSurface, xy: NDArray[np.float64], yaw: float,
+                         world_attitude: tuple[float, float] | None) -> SE3:
+        """The base on the surveyed ground at ``xy``: roll and pitch from the IMU when the runner
+        uses it, else from the surface's slope under the robot (the wheels follow the ground)."""
+        z = float(surface.height(xy[:1], xy[1:2])[0])
+        if self.attitude == "imu" and world_attitude is not None:
+            roll, pitch = world_attitude
+        else:
+            gx, gy = surface.gradient(float(xy[0]), float(xy[1]))
+            c, s = np.cos(yaw), np.sin(yaw)
+            # Ground rising ahead lifts the nose (negative pitch); rising to the left lifts the
+            # left wheels (positive roll).
+            pitch = -float(np.arctan(gx * c + gy * s))
+            roll = float(np.arctan(-gx * s + gy * c))
+        return SE3.from_rpy((float(xy[0]), float(xy[1]), z), roll, pitch, yaw)
 
     def _relative_attitude(self, world_attitude: tuple[float, float], xy: NDArray[np.float64],
                            yaw: float, row_dir: NDArray[np.float64]) -> tuple[float, float]:

@@ -30,7 +30,8 @@ from numpy.typing import NDArray
 from agrivision.classes import BACKGROUND
 from agrivision.errors import GeometryError
 from agrivision.geometry import SE3, Mount, PinholeCamera, ground_from_base, ground_lookup
-from agrivision.rowfollow.fieldmodel import FieldModel
+from agrivision.rowfollow.fieldmodel import FieldModel, LocalRow
+from agrivision.rowfollow.terrain import SurveyedSurface, intersect_surface
 
 FloatArray = NDArray[np.float64]
 
@@ -72,6 +73,7 @@ class LabelProjector:
     def __post_init__(self) -> None:
         self._lut_key: tuple[float, float] | None = None
         self._lut_xy: FloatArray | None = None
+        self._rays: FloatArray | None = None
 
     def _optical_from_row(self, offset: float, deviation: float, roll: float, pitch: float) -> SE3:
         # Row frame -> ground frame: the robot stands at (0, offset) rotated by the deviation.
@@ -125,6 +127,27 @@ class LabelProjector:
         along = c * gx - s * gy
         across = offset + s * gx + c * gy
         return self.model.classify(along, across)
+
+
+    def project_on_surface(self, world_from_base: SE3, row: LocalRow, surface: SurveyedSurface
+                           ) -> NDArray[np.uint8]:
+        """Label mask ``(H, W)`` with the model laid on the surveyed ground instead of a plane
+        (ours): each pixel's ray meets ``surface`` (:func:`~agrivision.rowfollow.terrain.intersect_surface`)
+        and the hit is classified in ``row``'s frame (along from the robot's foot on the row,
+        across from its centre line).
+
+        Args:
+            world_from_base: base pose in the row map's frame, its origin on the ground.
+            row: the locally fitted row the model is placed on.
+            surface: the surveyed ground.
+        """
+        if self._rays is None:
+            self._rays = self.camera.pixel_rays(self.camera.pixel_grid()).reshape(-1, 3)
+        world_from_optical = world_from_base @ self.mount.base_from_optical
+        hits = intersect_surface(world_from_optical.translation,
+                                 self._rays @ world_from_optical.rotation.T, surface)
+        along, across = np.moveaxis(row.to_row_frame(hits[:, :2]), -1, 0)
+        return self.model.classify(along, across).reshape(self.camera.height, self.camera.width)
 
 
 def _clip_box(uv: FloatArray, x0: float, y0: float, x1: float, y1: float) -> FloatArray:
