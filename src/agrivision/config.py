@@ -234,6 +234,20 @@ class GuidanceConfig(StageConfig):
     min_blob_fraction: float = Field(
         0.002, ge=0.0, lt=1.0, description="crop components smaller than this fraction of the image "
                                            "are ignored")
+    active_row: Literal["component", "tracked"] = Field(
+        "component", description="'component': the whole connected crop blob over the bottom-centre window "
+        "(the paper); 'tracked': its run followed row by row from the bottom up, each run the crop "
+        "run overlapping the one below, stopping where it widens (the lanes beside it end: the row "
+        "merges with others, as a CNN's masks do near the horizon; ours)")
+    track_max_widening: float = Field(
+        0.5, gt=0.0, description="'tracked': stop where a run is wider than (1 + this) times the median "
+                                 "of the last runs (+ 2 px)")
+    max_heading_deviation_deg: float | None = Field(
+        None, gt=0.0, description="reject estimates turned further from the robot's heading (a wrong "
+                                  "row); None: no check")
+    max_lateral_offset_m: float | None = Field(
+        None, gt=0.0, description="reject estimates further off the row (another row; e.g. half the "
+                                  "lane spacing); None: no check")
     min_run_px: int = Field(2, ge=1, description="skip image rows whose blob run is shorter (px)")
     skip_border_rows: bool = Field(
         True, description="skip image rows where the blob touches the left / right image border")

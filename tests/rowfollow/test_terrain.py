@@ -89,7 +89,8 @@ def test_labelling_lays_the_model_on_the_survey_when_asked():
 
     rowmap = _rows(lambda i, x: 0.05 * np.sin(x / 3.0) + 0.0 * i)
     config = AgrivisionConfig()
-    config = config.model_copy(update={"field_model": config.field_model.model_copy(update={"ground": "survey"})})
+    survey = config.field_model.model_copy(update={"ground": "survey"})
+    config = config.model_copy(update={"field_model": survey})
     runner = LabelRunner(config, rowmap)
     assert runner._surface() is not None
     plane = LabelRunner(AgrivisionConfig(), rowmap)

@@ -3,6 +3,8 @@
 The CNN is trained on automatic labels (with GNSS) of one row driven both ways in a slalom
 (as for Table II) and segments a slalom along another row; guidance (Sec. III-C) runs on its
 output masks with the camera scaled to the output size, against the simulator's truth.
+``predicted``: guidance made robust to a CNN's masks (ours: :func:`robust_guidance`);
+``predicted_component``: the paper's whole-component active row, for the side-by-side.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from typing import Any
 
 import torch
 
+from agrivision.config import AgrivisionConfig, GuidanceConfig
 from agrivision.errors import ConfigError
 from agrivision.experiments.common import check_output, write_results
 from agrivision.experiments.guidance_labels import errors, plot_traces
@@ -20,6 +23,19 @@ from agrivision.experiments.segmentation import prepare, train_on
 from agrivision.learn.train import load_checkpoint, predict
 from agrivision.rowfollow.guidance import GuidanceEstimator
 from agrivision.sim.episode import default_camera, default_mount
+
+#: Wrong-row check of the robust guidance: a heading this far from the robot's is another row
+#: (the test slalom swings +-7 deg).
+MAX_HEADING_DEVIATION_DEG = 20.0
+
+
+def robust_guidance(config: AgrivisionConfig) -> GuidanceConfig:
+    """Guidance for a CNN's masks (ours): the active row tracked from the bottom up, and an
+    estimate more than half a lane spacing off the row or turned more than
+    :data:`MAX_HEADING_DEVIATION_DEG` rejected as another row's."""
+    return config.guidance.model_copy(update={
+        "active_row": "tracked", "max_lateral_offset_m": config.field_model.lane_spacing_m / 2,
+        "max_heading_deviation_deg": MAX_HEADING_DEVIATION_DEG})
 
 
 def run(out: str | Path, quick: bool = False, seed: int = 0, frames: tuple[int, int] | None = None,
@@ -50,21 +66,26 @@ def run(out: str | Path, quick: bool = False, seed: int = 0, frames: tuple[int, 
         best_epoch, train_cfg = meta["best_epoch"], meta["config"]
     masks = predict(net, prepared.test_images, input_size=train_cfg.input_size)
     h, w = train_cfg.output_size
-    estimator = GuidanceEstimator(default_camera(prepared.config).scaled(w, h),
-                                  default_mount(prepared.config), prepared.config.guidance)
-    predicted = [estimator.estimate(m) for m in masks]
+    camera, mount = default_camera(prepared.config).scaled(w, h), default_mount(prepared.config)
+    component = GuidanceEstimator(camera, mount, prepared.config.guidance)
+    robust = GuidanceEstimator(camera, mount, robust_guidance(prepared.config))
+    predicted = [robust.estimate(m) for m in masks]
+    predicted_component = [component.estimate(m) for m in masks]
     truth = prepared.test_truth.poses
     metrics: dict[str, Any] = {
         "predicted": errors(predicted, truth.lateral_offset_m, truth.heading_deviation_rad),
+        "predicted_component": errors(predicted_component, truth.lateral_offset_m, truth.heading_deviation_rad),
         "best_epoch": best_epoch, "model": train_cfg.model,
         "checkpoint": str(checkpoint) if checkpoint is not None else None,
         "mask_size": f"{w}x{h}",
     }
     times = (truth.stamp_ns - truth.stamp_ns[0]) / 1e9
     plot_traces(out / "fig7_traces.png", times, (truth.lateral_offset_m, truth.heading_deviation_rad),
-                {"predicted masks": predicted})
+                {"predicted masks": predicted, "predicted masks, whole component": predicted_component})
     write_results(out, metrics, prepared.config.model_copy(update={"train": train_cfg}),
                   experiment="guidance_predicted")
-    m = metrics["predicted"]
-    yield (f"predicted masks: yaw MAE {m['yaw_mae_deg']:.3f} deg, lateral MAE "
-           f"{100 * m['lateral_mae_m']:.2f} cm ({m['no_estimate']} frames without estimate)")
+    for key, what in (("predicted", "tracked row, wrong-row check"),
+                      ("predicted_component", "whole component")):
+        m = metrics[key]
+        yield (f"predicted masks ({what}): yaw MAE {m['yaw_mae_deg']:.3f} deg, lateral MAE "
+               f"{100 * m['lateral_mae_m']:.2f} cm ({m['no_estimate']} frames without estimate)")

@@ -32,6 +32,13 @@ experiments:
       - {key: slalom.without_gnss.miou, what: "mIoU, slalom, labels without GNSS", paper: 0.51}
       - {key: slalom.with_gnss_smoothed.miou, what: "mIoU, slalom, GNSS smoothed over 2 s (ours)"}
       - {key: hills.with_gnss.miou, what: "mIoU, curved rows on rolling terrain, with GNSS (ours)"}
+      - {key: straight.with_gnss_fused.miou, what: "mIoU, straight, GNSS + heading + odometry fused, RTS smoother (ours)", goal: {op: ">=", target: 0.95}}
+      - {key: slalom.with_gnss_fused.miou, what: "mIoU, slalom, fused label poses (ours)", goal: {op: ">=", target: 0.95}}
+      - {key: straight.with_gnss_fused_rows.miou, what: "mIoU, straight, fused poses + neighbouring rows in the row fit (ours)", goal: {op: ">=", target: 0.95}}
+      - {key: slalom.with_gnss_fused_rows.miou, what: "mIoU, slalom, fused poses + neighbouring rows in the row fit (ours)", goal: {op: ">=", target: 0.95}}
+      - {key: hills.with_gnss_fused_rows_terrain.miou, what: "mIoU, hills, labels laid on the surveyed terrain (ours)", goal: {op: ">=", target: 0.93}}
+      - {key: slalom.with_gnss_fused.gnss_lateral_mae_m, what: "GNSS pose lateral MAE, fused (ours)", unit: m, goal: {op: "<=", target: 0.005}}
+      - {key: slalom.with_gnss_fused_rows.lateral_mae_m, what: "label pose lateral MAE vs the row, fused + neighbouring rows (ours)", unit: m, goal: {op: "<=", target: 0.005}}
   guidance_labels:
     paper: bakken2021
     title: "Table III: heading and lateral offset from masks (no CNN)"

@@ -258,6 +258,75 @@ def row_runs(blob: NDArray[np.bool_], min_run_px: int = 2, skip_border_rows: boo
     return (rows + top).astype(np.intp), left[rows].astype(np.intp), right[rows].astype(np.intp)
 
 
+#: Accepted runs whose median width the next run is compared with ('tracked').
+_TRACK_MEMORY = 5
+
+
+def tracked_runs(crop: NDArray[np.bool_], blob: NDArray[np.bool_], max_widening: float = 0.5,
+                 min_run_px: int = 2, skip_border_rows: bool = True) -> tuple[IntArray, IntArray, IntArray]:
+    """The active row followed from the bottom up: per image row, the crop run overlapping the
+    run accepted below it (ours; step 1-2 of the module docstring for ``active_row="tracked"``).
+
+    A CNN trained without a background class paints crop and lane beyond the labelled rows, and
+    near the horizon the active row's component merges with them: the component's leftmost and
+    rightmost pixels are then other rows'. Following the run instead, each image row keeps only
+    the contiguous crop run that overlaps the run below most; it stops where no run overlaps or
+    where the run is wider than ``(1 + max_widening)`` times the median of the last accepted
+    runs plus 2 px (the lanes beside it ended: rows merge).
+
+    Args:
+        crop: ``(H, W)`` bool crop pixels of the mask.
+        blob: ``(H, W)`` bool active component (:func:`select_active_row`): where to start, its
+            bottom-most row's run nearest the image centre.
+        max_widening, min_run_px, skip_border_rows: as above and in :func:`row_runs` (a run
+            cut by the image border is followed but not returned).
+
+    Returns:
+        ``(N,)`` row indices ``v``, leftmost and rightmost columns, bottom row first.
+    """
+    height, width = crop.shape
+    present = np.flatnonzero(blob.any(axis=1))
+    empty = np.empty(0, dtype=np.intp)
+    if present.size == 0:
+        return empty, empty, empty
+    rows_out: list[int] = []
+    lefts: list[int] = []
+    rights: list[int] = []
+    widths: list[int] = []
+    previous: tuple[int, int] | None = None
+    for v in range(int(present[-1]), -1, -1):
+        line = crop[v]
+        edges = np.flatnonzero(np.diff(np.concatenate([[False], line, [False]]).view(np.int8)))
+        starts, ends = edges[0::2], edges[1::2] - 1  # inclusive run ends
+        if starts.size == 0:
+            break
+        if previous is None:
+            in_blob = np.array([blob[v, a: b + 1].any() for a, b in zip(starts, ends, strict=True)])
+            if not in_blob.any():
+                break
+            centre = (width - 1) / 2
+            mids = np.where(in_blob, (starts + ends) / 2, np.inf)
+            k = int(np.argmin(np.abs(mids - centre)))
+        else:
+            overlap = np.minimum(ends, previous[1]) - np.maximum(starts, previous[0]) + 1
+            if overlap.max() <= 0:
+                break
+            k = int(np.argmax(overlap))
+        left, right = int(starts[k]), int(ends[k])
+        run = right - left + 1
+        if widths and run > (1 + max_widening) * float(np.median(widths[-_TRACK_MEMORY:])) + 2:
+            break
+        widths.append(run)
+        previous = (left, right)
+        if run < min_run_px or (skip_border_rows and (left == 0 or right == width - 1)):
+            continue
+        rows_out.append(v)
+        lefts.append(left)
+        rights.append(right)
+    return (np.asarray(rows_out, dtype=np.intp), np.asarray(lefts, dtype=np.intp),
+            np.asarray(rights, dtype=np.intp))
+
+
 def midline_pixels(blob: NDArray[np.bool_], min_run_px: int = 2, skip_border_rows: bool = True,
                    min_row_fill: float = 0.0) -> FloatArray:
     """Midline of a blob: per image row, the midpoint of its leftmost and rightmost pixel.
@@ -328,14 +397,24 @@ def estimate_from_points(points: FloatArray, config: GuidanceConfig) -> Guidance
         return GuidanceEstimate.failed(
             f"inlier ratio {inlier_ratio:.2f} below {config.min_inlier_ratio} (min_inlier_ratio)",
             n, inlier_ratio, rms, line)
+    curvature = 0.0
     if config.row_model == "parabola":
         try:
             heading, offset, curvature = guidance_from_parabola(points, line, config.huber_delta_m)
         except GeometryError as err:
             return GuidanceEstimate.failed(f"parabola fit failed: {err}", n, inlier_ratio, rms, line)
-        return GuidanceEstimate(heading, offset, True, n, inlier_ratio, rms, "ok", line, curvature)
-    heading, offset = guidance_from_line(line)
-    return GuidanceEstimate(heading, offset, True, n, inlier_ratio, rms, "ok", line)
+    else:
+        heading, offset = guidance_from_line(line)
+    limit = config.max_heading_deviation_deg
+    if limit is not None and abs(math.degrees(heading)) > limit:
+        return GuidanceEstimate.failed(
+            f"heading deviation {math.degrees(heading):.1f} deg beyond +-{limit} deg "
+            "(max_heading_deviation_deg): another row?", n, inlier_ratio, rms, line)
+    if config.max_lateral_offset_m is not None and abs(offset) > config.max_lateral_offset_m:
+        return GuidanceEstimate.failed(
+            f"lateral offset {100 * offset:.1f} cm beyond +-{100 * config.max_lateral_offset_m:.1f} cm "
+            "(max_lateral_offset_m): another row?", n, inlier_ratio, rms, line)
+    return GuidanceEstimate(heading, offset, True, n, inlier_ratio, rms, "ok", line, curvature)
 
 
 def guidance_from_parabola(points: FloatArray, line: Line2D,
@@ -405,7 +484,11 @@ def _estimate(mask: NDArray[np.uint8], height: int, width: int, config: Guidance
     blob, reason = select_active_row(mask, config)
     if blob is None:
         return GuidanceEstimate.failed(reason)
-    v, left, right = row_runs(blob, config.min_run_px, config.skip_border_rows, config.min_row_fill)
+    if config.active_row == "tracked":
+        v, left, right = tracked_runs(mask == config.crop_class, blob, config.track_max_widening,
+                                      config.min_run_px, config.skip_border_rows)
+    else:
+        v, left, right = row_runs(blob, config.min_run_px, config.skip_border_rows, config.min_row_fill)
     if v.size == 0:
         return GuidanceEstimate.failed("no usable midline rows in the active crop blob")
     points = project(v, left, right)
