@@ -3,11 +3,13 @@
 A :class:`Scene` is a triangle soup with per-triangle attributes: class id, instance id,
 strip index (which crop row or lane the triangle belongs to), material, and albedo in RGB
 and a NIR band. :class:`Renderer` casts one ray per pixel and returns per-pixel RGB, NIR,
-metric depth (z in the optical frame), class, instance, strip and material; a second ray
-towards the sun decides shadows. A stereo pair is the same renderer with two cameras.
+metric depth (z in the optical frame), class, instance, strip and material; sun shadows come
+from a shadow map cast once per scene and sun (:mod:`agrivision.sim.shadow_map`) or, with
+``Lighting.shadow_texel_m = 0``, from a second ray per pixel towards the sun. A stereo pair is
+the same renderer with two cameras.
 
 Shading is Lambertian with a sky / ambient term: ``L = albedo * (ambient + sun * max(0, n.s)
-* lit + flash * |n.d| / r^2)``, then exposure, sensor noise, optional blur and a display gamma.
+* lit + flash * |n.d| / r^2)``, then exposure, display gamma, optional blur and sensor noise.
 The flash term is a point light at the camera's optical centre (``d`` the unit view ray, ``r``
 the distance in m; Baweja et al. 2017 imaged stalks under high-power flashes); it is 0 unless
 :attr:`Lighting.flash` is set. Ground truth (depth, classes, instances) never sees the sensor

@@ -93,9 +93,9 @@ class ShadowMap:
             height[j0: j0 + len(b)] = np.where(np.isfinite(t), top - t, -np.inf).reshape(len(b), n_a)
         self.height = height
         self._basis32 = self.basis.T.astype(np.float32)
-        # Field point -> (texel column, texel row, height towards the sun in m): p @ _to_grid + offset.
-        self._to_grid = (self.basis.T / np.array([texel, texel, 1.0])).astype(np.float32)
-        self._to_grid = np.ascontiguousarray(self._to_grid.T)  # applied as _to_grid @ points.T
+        # Field point p -> (texel column, texel row, height towards the sun in m):
+        # _to_grid @ p + _grid_offset (applied to (3, N) columns of points).
+        self._to_grid = (self.basis / np.array([[texel], [texel], [1.0]])).astype(np.float32)
         self._grid_offset = np.array([-origin_ab[0] / texel, -origin_ab[1] / texel, 0.0], np.float32)
 
     @property
