@@ -92,9 +92,9 @@ def test_labelling_lays_the_model_on_the_survey_when_asked():
     survey = config.field_model.model_copy(update={"ground": "survey"})
     config = config.model_copy(update={"field_model": survey})
     runner = LabelRunner(config, rowmap)
-    assert runner._surface() is not None
+    assert runner.surface is not None
     plane = LabelRunner(AgrivisionConfig(), rowmap)
-    assert plane._surface() is None
+    assert plane.surface is None
 
 
 def test_neighbour_rows_cut_the_survey_noise_of_the_local_fit():

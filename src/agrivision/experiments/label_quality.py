@@ -35,6 +35,7 @@ from agrivision.experiments.common import (
     simulate,
     write_results,
 )
+from agrivision.geometry.transforms import wrap_angle
 from agrivision.io import episode as layout
 from agrivision.io.episode import TruthPoses
 from agrivision.io.masks import overlay, write_image
@@ -80,12 +81,12 @@ def _pose_error(labels: list[FrameLabel], truth: TruthPoses) -> dict[str, float]
     offset = np.array([lab.lateral_offset_m for lab in labels])
     deviation = np.array([lab.heading_deviation_rad for lab in labels])
     lateral = np.abs(offset - truth.lateral_offset_m[index])
-    yaw = np.abs(np.angle(np.exp(1j * (deviation - truth.heading_deviation_rad[index]))))
+    yaw = np.abs(wrap_angle(deviation - truth.heading_deviation_rad[index]))
     # The GNSS pose alone against the true base pose: its error across and along the true heading.
     true_yaw = truth.rpy[index, 2]
     error = np.array([lab.base_xy for lab in labels]) - truth.positions[index, :2]
     across = np.abs(-np.sin(true_yaw) * error[:, 0] + np.cos(true_yaw) * error[:, 1])
-    base_yaw = np.abs(np.angle(np.exp(1j * (np.array([lab.base_yaw for lab in labels]) - true_yaw))))
+    base_yaw = np.abs(wrap_angle(np.array([lab.base_yaw for lab in labels]) - true_yaw))
     return {"lateral_mae_m": float(lateral.mean()), "yaw_mae_deg": float(np.degrees(yaw.mean())),
             "gnss_lateral_mae_m": float(across.mean()), "gnss_yaw_mae_deg": float(np.degrees(base_yaw.mean()))}
 

@@ -100,13 +100,17 @@ class LabelRunner:
 
     #: The image role read.
     roles: tuple[str, ...] = ("rgb",)
-    _surveyed: SurveyedSurface | bool | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         if self.use_gnss and self.rowmap is None:
             raise ConfigError("labels with GNSS need a row map (--rowmap)")
         if self.attitude not in ("none", "imu"):
             raise ConfigError(f"attitude: expected 'none' or 'imu', got '{self.attitude}'")
+        #: The surveyed ground the labels are laid on (``field_model.ground = "survey"`` and a
+        #: survey with heights), else None: the plane through the robot.
+        self.surface: SurveyedSurface | None = None
+        if self.config.field_model.ground == "survey" and self.rowmap is not None:
+            self.surface = SurveyedSurface.from_rowmap(self.rowmap)
 
     def _mount(self) -> Mount:
         return self.config.mount.to_mount()
@@ -171,7 +175,7 @@ class LabelRunner:
         offset, deviation = local.robot_pose(xy, yaw)
         roll = pitch = 0.0
         projector.model = self._model(local.crop_width_m)
-        surface = self._surface()
+        surface = self.surface
         if surface is not None:
             mask = projector.project_on_surface(self._world_from_base(surface, xy, yaw, world_attitude),
                                                 local, surface)
@@ -181,15 +185,6 @@ class LabelRunner:
             mask = projector.project(offset, deviation, roll, pitch)
         return FrameLabel(frame.index, frame.stamp_ns, frame.name, mask, image, offset, deviation, roll,
                           pitch, "gnss", local.row_id, (float(xy[0]), float(xy[1])), yaw)
-
-    def _surface(self) -> SurveyedSurface | None:
-        """The surveyed ground when the labels are laid on it (``field_model.ground = "survey"``
-        and a survey with heights), else None: the plane through the robot."""
-        if self.config.field_model.ground != "survey" or self.rowmap is None:
-            return None
-        if self._surveyed is None:
-            self._surveyed = SurveyedSurface.from_rowmap(self.rowmap) or False
-        return self._surveyed or None
 
     def _world_from_base(self, surface: SurveyedSurface, xy: NDArray[np.float64], yaw: float,
                          world_attitude: tuple[float, float] | None) -> SE3:

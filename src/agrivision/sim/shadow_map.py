@@ -92,7 +92,7 @@ class ShadowMap:
             # A miss: nothing on that sun ray, so whatever a camera sees there is lit.
             height[j0: j0 + len(b)] = np.where(np.isfinite(t), top - t, -np.inf).reshape(len(b), n_a)
         self.height = height
-        self._basis32 = self.basis.T.astype(np.float32)
+        self._basis32 = self.basis.astype(np.float32)
         # Field point p -> (texel column, texel row, height towards the sun in m):
         # _to_grid @ p + _grid_offset (applied to (3, N) columns of points).
         self._to_grid = (self.basis / np.array([[texel], [texel], [1.0]])).astype(np.float32)
@@ -133,12 +133,12 @@ class ShadowMap:
         top = np.take(self.height.ravel(), (j * n_a + i).astype(np.intp))
         # The point's own plane continued to the texel centre: n . (x - p) = 0 in (a, b, h),
         # whichever side the normal faces. A surface seen there above it is an occluder.
-        n_a_, n_b_, n_h = np.dot(self._basis32.T, np.asarray(normals, np.float32).T)
+        normal_a, normal_b, n_h = np.dot(self._basis32, np.asarray(normals, np.float32).T)
         n_h[np.abs(n_h) < 1e-6] = 1e-6
         i -= grid[0]
-        i *= n_a_
+        i *= normal_a
         j -= grid[1]
-        j *= n_b_
+        j *= normal_b
         i += j
         i *= np.float32(self.texel_m)
         i /= n_h

@@ -26,7 +26,7 @@ from numpy.typing import NDArray
 
 from agrivision.errors import BagError, DataFormatError, SyncError
 from agrivision.geometry import SE3, LocalENU, remove_lever_arm
-from agrivision.geometry.transforms import matrix_to_rpy, quat_to_matrix
+from agrivision.geometry.transforms import matrix_to_rpy, quat_to_matrix, wrap_angle
 from agrivision.io.bags import (
     POSE_MSGTYPES,
     BagReader,
@@ -75,15 +75,13 @@ def odometry_steps(odometry: Trajectory, stamps_ns: NDArray[np.int64], max_gap_s
     base frame at the earlier stamp, and the yaw change (rad); NaN where the odometry cannot be
     interpolated at either stamp (and in row 0)."""
     pos, quat, ok = pose_at_ns(odometry, stamps_ns, max_gap_s)
+    yaw = np.full(len(stamps_ns), np.nan)
+    yaw[ok] = _yaw_of(quat[ok])  # NaN rows stay NaN through every step below
+    c, s = np.cos(yaw[:-1]), np.sin(yaw[:-1])
+    d = np.diff(pos[:, :2], axis=0)
     steps = np.full((len(stamps_ns), 3), np.nan)
-    yaw = np.where(ok, 0.0, np.nan)
-    yaw[ok] = _yaw_of(quat[ok])
-    for k in range(1, len(stamps_ns)):
-        if ok[k - 1] and ok[k]:
-            c, s = np.cos(yaw[k - 1]), np.sin(yaw[k - 1])
-            d = pos[k, :2] - pos[k - 1, :2]
-            steps[k] = (c * d[0] + s * d[1], -s * d[0] + c * d[1],
-                        np.angle(np.exp(1j * (yaw[k] - yaw[k - 1]))))
+    steps[1:] = np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1],
+                                 wrap_angle(np.diff(yaw))])
     return steps
 
 
