@@ -1,12 +1,12 @@
-"""Seed 4 per-frame cost at 640x480 on one core: segmentation + RANSAC + particle filter.
+"""Halmetschlager et al. 2014 per-frame cost at 640x480 on one core: segmentation + RANSAC + filter.
 
-Renders a short carrot drive (simulator), then times each stage over its frames (median).
-Baselines in the same run: the segmentation with a fresh RANSAC plane on all 307k points every
-frame (``plane_stride=1, plane_tracking=False``, as the paper and as agrivision did before
-plane tracking), NIR-only segmentation with a known flat-ground pose (no point cloud, no plane
-fit), and the paper's figures (15 + 83 + 145 = 243 ms).
+Renders a short carrot drive (simulator), then runs three chains frame by frame, interleaved,
+and reports the median of every stage: today's defaults; the pipeline before the speed work of
+2026-12-17 (every pixel, RANSAC scored on every skeleton point; the same-run baseline); and the
+paper's data preparation (a fresh RANSAC plane on all 307k points every frame). The paper's
+figures: 15 + 83 + 145 = 243 ms.
 
-    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/crop_lines_ms.py [--frames 20]
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/crop_lines_ms.py [--frames 20] [--repeats 3]
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from pathlib import Path  # noqa: E402
 
 import cv2  # noqa: E402
 
-from agrivision.config import AgrivisionConfig, VegetationConfig  # noqa: E402
+from agrivision.config import AgrivisionConfig, RansacConfig, VegetationConfig  # noqa: E402
 from agrivision.croplines.particle import CascadedParticleFilter  # noqa: E402
 from agrivision.croplines.ransac import detect_rows_ransac  # noqa: E402
 from agrivision.croplines.vegetation import VegetationPipeline  # noqa: E402
@@ -33,10 +33,52 @@ from agrivision.experiments.crop_lines import experiment_config  # noqa: E402
 from agrivision.io.bags import BagReader, ImageMsg  # noqa: E402
 from agrivision.sim.episode import EpisodeSpec, default_camera, simulate_episode  # noqa: E402
 
+#: The pipeline as it was before the speed work of 2026-12-17 (every pixel, a tracked plane
+#: re-adopted every frame, RANSAC hypotheses scored on every skeleton point, proposals every frame).
+BEFORE = {"vegetation": {"pixel_stride": 1, "plane_hold_deg": 0.0, "plane_hold_m": 0.0},
+          "ransac": {"max_points": None},
+          "particle_filter": {"proposal_while_locked": True, "unlocked_extra_updates": 0}}
+#: The paper's data preparation: a fresh RANSAC plane on all 307k points every frame.
+FRESH_PLANE = {"vegetation": {"pixel_stride": 1, "plane_stride": 1, "plane_tracking": False},
+               "ransac": {"max_points": None},
+               "particle_filter": {"proposal_while_locked": True, "unlocked_extra_updates": 0}}
+
+
+class Chain:
+    """Segmentation -> RANSAC -> seeded particle filter with one set of config overrides."""
+
+    def __init__(self, config: AgrivisionConfig, overrides: dict[str, dict[str, object]]) -> None:
+        self.vegetation = VegetationPipeline(VegetationConfig(method="nird", **overrides.get("vegetation", {})))
+        self.ransac = RansacConfig(**overrides.get("ransac", {}))
+        self.pf = CascadedParticleFilter(config.particle_filter.model_copy(
+            update=overrides.get("particle_filter", {})), self.vegetation.grid)
+        self.times: dict[str, list[float]] = {"segmentation": [], "ransac": [], "pf": [], "total": []}
+        self.stages: dict[str, list[float]] = {}
+
+    def frame(self, camera: object, nir: object, depth: object) -> None:
+        t0 = time.perf_counter()
+        seg = self.vegetation.run(nir=nir, depth=depth, camera=camera)
+        t1 = time.perf_counter()
+        pattern = detect_rows_ransac(seg.points, self.ransac)
+        t2 = time.perf_counter()
+        self.pf.update(seg.binary, seg.seen, None,
+                       None if pattern is None else (pattern.r, pattern.theta, pattern.d))
+        t3 = time.perf_counter()
+        for key, dt in zip(self.times, (t1 - t0, t2 - t1, t3 - t2, t3 - t0), strict=True):
+            self.times[key].append(1000 * dt)
+        for name, ms in seg.timings_ms.items():
+            self.stages.setdefault(name, []).append(ms)
+
+    def medians(self) -> dict[str, object]:
+        out: dict[str, object] = {k: round(statistics.median(v), 2) for k, v in self.times.items()}
+        out["segmentation_stages"] = {k: round(statistics.median(v), 2) for k, v in self.stages.items()}
+        return out
+
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=20)
+    parser.add_argument("--repeats", type=int, default=3, help="passes over the frames (median of all)")
     args = parser.parse_args()
     cv2.setNumThreads(1)
     config: AgrivisionConfig = experiment_config(quick=False)
@@ -46,41 +88,16 @@ def main() -> None:
         with BagReader(Path(tmp) / "ep" / "bag") as bag:
             nir = [m.image for m in bag.messages("/camera/nir/image_raw") if isinstance(m, ImageMsg)]
             depth = [m.image for m in bag.messages("/camera/depth/image_raw") if isinstance(m, ImageMsg)]
-    nird = VegetationPipeline(VegetationConfig(method="nird"))
-    nird_fresh_plane = VegetationPipeline(VegetationConfig(method="nird", plane_stride=1,
-                                                           plane_tracking=False))
-    nir_only = VegetationPipeline(VegetationConfig(method="nir"))
-    flat = config.mount.to_mount().base_from_optical
-    pf = CascadedParticleFilter(config.particle_filter, nird.grid)
-    times: dict[str, list[float]] = {
-        "segmentation_nird": [], "ransac": [], "pf": [], "segmentation_nir_flat": [],
-        "segmentation_nird_fresh_plane": []}
-    stages: dict[str, list[float]] = {}
-    for image, dep in zip(nir, depth, strict=True):
-        t0 = time.perf_counter()
-        seg = nird.run(nir=image, depth=dep, camera=camera)
-        t1 = time.perf_counter()
-        detect_rows_ransac(seg.points, config.ransac)
-        t2 = time.perf_counter()
-        pf.update(seg.binary, seg.seen)
-        t3 = time.perf_counter()
-        nir_only.run(nir=image, camera=camera, ground_from_optical=flat)
-        t4 = time.perf_counter()
-        nird_fresh_plane.run(nir=image, depth=dep, camera=camera)
-        t5 = time.perf_counter()
-        for key, dt in zip(times, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4), strict=True):
-            times[key].append(1000 * dt)
-        for name, ms in seg.timings_ms.items():
-            stages.setdefault(name, []).append(ms)
-    med = {k: round(statistics.median(v), 1) for k, v in times.items()}
-    med["total_nird_ransac_pf"] = round(med["segmentation_nird"] + med["ransac"] + med["pf"], 1)
-    med["total_fresh_plane_ransac_pf"] = round(
-        med["segmentation_nird_fresh_plane"] + med["ransac"] + med["pf"], 1)
-    med["segmentation_nird_stages"] = {k: round(statistics.median(v), 1) for k, v in stages.items()}
-    med["paper_total"] = 243.0
-    med["goal_total"] = 10.0
-    med["frames"] = args.frames
-    print(json.dumps(med, indent=2))
+    chains = {"default": Chain(config, {}), "before_2026_12_17": Chain(config, BEFORE),
+              "fresh_plane_every_frame": Chain(config, FRESH_PLANE)}
+    for _ in range(args.repeats):
+        for image, dep in zip(nir, depth, strict=True):
+            for chain in chains.values():  # interleaved, so load changes hit every chain alike
+                chain.frame(camera, image, dep)
+    result: dict[str, object] = {name: chain.medians() for name, chain in chains.items()}
+    result.update({"paper_total": 243.0, "goal_total": 10.0, "frames": args.frames, "repeats": args.repeats,
+                   "image_size": f"{camera.width}x{camera.height}"})
+    print(json.dumps(result, indent=2))
 
 
 if __name__ == "__main__":

@@ -343,6 +343,14 @@ class VegetationConfig(StageConfig):
     plane_stride: int = Field(
         4, ge=1, description="fit the ground plane to every n-th pixel's point in each direction (ours; "
                              "1: all 307k points of a 640x480 frame, as the paper)")
+    pixel_stride: int = Field(
+        2, ge=1, description="segment every n-th pixel in each direction (ours, for speed: 2 keeps a "
+                             "quarter of a 640x480 frame, about 4 mm on the near ground and 1 cm across "
+                             "at the grid's far end; 1: every pixel, as the paper)")
+    plane_hold_deg: float = Field(
+        0.05, ge=0.0, description="tracking: a refined plane within this angle and plane_hold_m of the "
+                                  "tracked one is not adopted, so the per-pixel ground table is reused")
+    plane_hold_m: float = Field(0.001, ge=0.0, description="tracking: offset tolerance of plane_hold_deg")
     plane_tracking: bool = Field(
         True, description="keep the last frame's ground plane while it still holds the ground (ours; "
                           "False: a fresh RANSAC fit every frame, as the paper)")
@@ -385,6 +393,9 @@ class RansacConfig(StageConfig):
     iterations: int = Field(200, ge=1, description="point pairs tried per line")
     min_inliers: int = Field(20, ge=2, description="a line needs this many inliers")
     max_lines: int = Field(12, ge=1, description="at most this many lines are searched")
+    max_points: int | None = Field(
+        400, ge=2, description="score each line's hypotheses on at most this many random skeleton points "
+                               "(ours, for speed: a 640x480 frame has about 1700; None: all)")
     angle_tol_deg: float = Field(3.0, gt=0.0, lt=90.0,
                                  description="lines of a bundle differ by at most this orientation")
     max_offset_m: float | None = Field(
@@ -419,6 +430,12 @@ class ParticleFilterConfig(StageConfig):
     spacing_half_lines: int = Field(2, ge=1, description="filter 2: K0 before d is known (then K0 = "
                                                           "the lines of d_hat that fit)")
     max_spacing_half_lines: int = Field(8, ge=1, description="upper bound of filter 2's K0")
+    spacing_prior_m: float | None = Field(
+        None, gt=0.0, description="filter 2 (ours): the nominal row spacing from the row map or the drill "
+                                  "(m); d is drawn around it and its weights are multiplied by a Gaussian "
+                                  "prior, so a missing row cannot make twice the spacing win (None: no prior)")
+    spacing_prior_std_fraction: float = Field(
+        0.1, gt=0.0, description="spread (1 sigma) of the spacing prior as a fraction of spacing_prior_m")
     reference_fraction: float = Field(
         0.9, gt=0.0, le=1.0, description="filter 2's reference row: filter 1's estimate when it scores "
                                          "at least this fraction of the best particle's w1 (else the "
@@ -450,6 +467,15 @@ class ParticleFilterConfig(StageConfig):
         0.5, ge=0.0, le=1.0, description="share of each filter's particles drawn around the frame's RANSAC "
                                          "line bundle when one is given (ours, method 'pf'; 'pf-paper' gives "
                                          "none)")
+    unlocked_extra_updates: int = Field(
+        2, ge=0, description="while d is not locked, weigh the same frame again up to this many times "
+                             "(ours: the filter converges on the first frames of a drive; 0: one update "
+                             "per frame, as the paper)")
+    proposal_while_locked: bool = Field(
+        False, description="draw around RANSAC bundles on every frame (True) or, as by default, only until "
+                           "the pattern is locked (d known and tight) and again whenever the track is being "
+                           "lost (low effective sample size): RANSAC seeds and re-seeds the filter, and "
+                           "a wrong bundle through stray plants cannot turn a held track")
     proposal_r_std_m: float = Field(0.01, ge=0.0, description="spread of r around a RANSAC proposal (1 sigma)")
     proposal_theta_std_deg: float = Field(0.5, ge=0.0,
                                           description="spread of theta around a RANSAC proposal (1 sigma)")

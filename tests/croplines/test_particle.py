@@ -301,13 +301,15 @@ def test_bad_input() -> None:
         ParticleFilterConfig(particles_line=0)
 
 
-#: With each frame's RANSAC bundle as a proposal (method "pf") the filter is within the tolerances
-#: from this update on (the paper's filter alone needs CONVERGE_UPDATES).
-PROPOSAL_CONVERGE_UPDATES = 2
+#: With each frame's RANSAC bundle as a proposal (method "pf": drawn from until d is locked) the
+#: filter is within the tolerances from this update on (the paper's filter alone needs
+#: CONVERGE_UPDATES). Measured on these cases over seeds 5-7: the worst theta error is 2.0 deg at
+#: the 2nd update and 0.97 deg at the 3rd.
+PROPOSAL_CONVERGE_UPDATES = 3
 
 
 @pytest.mark.parametrize(("r0", "theta", "d", "missing"), CASES)
-def test_converges_within_two_updates_with_proposals(r0: float, theta: float, d: float,
+def test_converges_within_three_updates_with_proposals(r0: float, theta: float, d: float,
                                                        missing: tuple[int, ...]) -> None:
     rng = np.random.default_rng(5)
     pf = CascadedParticleFilter(ParticleFilterConfig(seed=6), GRID)
@@ -342,3 +344,39 @@ def test_proposal_fraction_zero_is_the_papers_filter() -> None:
         ea = a.update(*pattern_grid(0.1, math.pi / 2, 0.5, rng_a))
         eb = b.update(*pattern_grid(0.1, math.pi / 2, 0.5, rng_b), proposal=(0.3, 1.5, 0.7))
         assert (ea.r, ea.theta, ea.d) == (eb.r, eb.theta, eb.d)
+
+
+def test_spacing_prior_draws_and_holds_the_nominal_spacing() -> None:
+    """With the row map's spacing as a prior, d starts within 4 sigma of it, and across a missing
+    row next to the followed one the filter finds d (within 5 %) in CONVERGE_UPDATES."""
+    prior, sigma = 0.5, 0.1
+    cfg = ParticleFilterConfig(seed=3, spacing_prior_m=prior, spacing_prior_std_fraction=sigma)
+    pf = CascadedParticleFilter(cfg, GRID)
+    assert np.all(np.abs(pf.spacing_particles - prior) <= 4 * sigma * prior)
+    rng = np.random.default_rng(4)
+    r0, theta, d = 0.05, math.pi / 2 + 0.03, 0.47  # the field's spacing, 6 % off the nominal
+    for _ in range(CONVERGE_UPDATES):
+        e = pf.update(*pattern_grid(r0, theta, d, rng, missing=(1,)))
+    assert_close(e, r0, theta, d)
+    with pytest.raises(ValidationError):
+        ParticleFilterConfig(spacing_prior_m=0.0)
+
+
+def test_proposals_stop_once_the_pattern_is_locked() -> None:
+    """RANSAC seeds the filter: once d is locked (and the ESS is healthy) a proposal changes
+    nothing, so a filter given proposals on every frame equals one given them only while it
+    would use them."""
+    rng_a, rng_b = np.random.default_rng(11), np.random.default_rng(11)
+    r0, theta, d = 0.1, math.pi / 2, 0.5
+    proposal = (r0 + 0.01, theta, d)
+    a = CascadedParticleFilter(ParticleFilterConfig(seed=2), GRID)
+    b = CascadedParticleFilter(ParticleFilterConfig(seed=2), GRID)
+    skipped = 0
+    for _ in range(CONVERGE_UPDATES):
+        wanted = not b.spacing_locked or b._line_ess < b.config.low_ess_ratio
+        skipped += not wanted
+        ea = a.update(*pattern_grid(r0, theta, d, rng_a), proposal=proposal)
+        eb = b.update(*pattern_grid(r0, theta, d, rng_b), proposal=proposal if wanted else None)
+        assert (ea.r, ea.theta, ea.d) == (eb.r, eb.theta, eb.d)
+    assert skipped >= CONVERGE_UPDATES // 2  # it locked early: most frames went without a proposal
+    assert_close(ea, r0, theta, d)

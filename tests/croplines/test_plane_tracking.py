@@ -77,3 +77,20 @@ def test_tracked_plane_follows_rolling_ground_and_refits_on_a_tilt():
     assert refits[0]  # the first frame has nothing to track
     assert sum(refits[1:20]) <= 3  # a +-1 deg roll is tracked, not refitted every frame
     assert refits[20] and not refits[21]  # the 6 deg step: refit once, then tracked again
+
+
+def test_a_plane_within_the_hold_tolerance_is_kept_and_a_larger_change_adopted():
+    """Frames of the same ground with fresh noise: the tracked plane is held exactly (so the
+    per-pixel ground table is reused); a 0.3 deg pitch change (above plane_hold_deg 0.05) is
+    adopted without a RANSAC refit."""
+    rng = np.random.default_rng(2)
+    nir = rng.random((120, 160)).astype(np.float32)
+    config = VegetationConfig(method="nird", grid_x_max_m=1.5, grid_y_min_m=-0.5, grid_y_max_m=0.5)
+    pipeline = VegetationPipeline(config)
+    first = pipeline.run(nir=nir, depth=_ground_depth(0.0, rng), camera=CAMERA).plane
+    second = pipeline.run(nir=nir, depth=_ground_depth(0.0, rng), camera=CAMERA).plane
+    assert not pipeline.plane_refitted
+    assert np.array_equal(first.normal, second.normal) and first.offset == second.offset
+    tilted = pipeline.run(nir=nir, depth=_ground_depth(0.3, rng), camera=CAMERA).plane
+    assert not pipeline.plane_refitted
+    assert 0.2 < _angle_deg(tilted, second) < 0.4

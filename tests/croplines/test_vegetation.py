@@ -25,7 +25,7 @@ from agrivision.croplines.vegetation import (
     estimate_ground_plane,
     exg,
     ground_grid,
-    height_above_plane,
+    integer_percentiles,
     ndvi,
     nir_segmentation,
     nird_fusion,
@@ -40,6 +40,7 @@ from agrivision.croplines.vegetation import (
 from agrivision.errors import DataFormatError, GeometryError
 from agrivision.geometry import SE3, Mount, PinholeCamera, ground_from_base, pixel_to_ground
 from agrivision.geometry.grid import GroundGrid
+from agrivision.geometry.planes import height_above_plane
 from agrivision.sim.field import Field, build_field
 from agrivision.sim.presets import get_preset
 from agrivision.sim.render import MATERIALS, Lighting, Renderer, Rendering, SensorModel
@@ -111,6 +112,38 @@ def test_nir_normalisation_is_robust_min_max_by_percentiles():
     assert not nir_segmentation(np.full((8, 8), 140, np.uint8)).any()
     # uint16 scales like uint8 (by the dtype's range).
     np.testing.assert_allclose(nir_segmentation(ramp.astype(np.uint16) * 257), out, atol=1e-6)
+
+
+def test_integer_percentiles_equal_numpys():
+    rng = np.random.default_rng(0)
+    for dtype, top in ((np.uint8, 255), (np.uint16, 65535)):
+        values = rng.integers(0, top, (37, 41), endpoint=True).astype(dtype)
+        q = [0.0, 1.0, 33.3, 50.0, 99.0, 100.0]
+        np.testing.assert_allclose(integer_percentiles(values, q), np.percentile(values, q), rtol=0, atol=1e-9)
+    assert integer_percentiles(np.array([7], np.uint8), [1, 99]).tolist() == [7.0, 7.0]
+    with pytest.raises(DataFormatError, match="uint8 / uint16"):
+        integer_percentiles(np.zeros(4, np.float32), [50])
+
+
+def test_pixel_stride_two_keeps_the_ground_grid():
+    """Every 2nd pixel (the default) against every pixel, 320x240 carrot view: the vegetation cells
+    mostly agree (IoU measured 0.80: the far cells are filled from fewer pixels), the plane is the
+    same (the same points: plane_stride counts full-image pixels), and the skeleton lies as close
+    to the rows (share within 10 cm of a row centre line measured 0.93, every pixel 0.91)."""
+    view = _view("carrot", CAM_320)
+    full = VegetationPipeline(VegetationConfig(pixel_stride=1)).run(nir=view.out.nir, depth=view.out.depth,
+                                                                    camera=CAM_320)
+    half = VegetationPipeline(VegetationConfig(pixel_stride=2)).run(nir=view.out.nir, depth=view.out.depth,
+                                                                    camera=CAM_320)
+    assert half.pixel_values.shape == (120, 160) and full.pixel_values.shape == (240, 320)
+    assert (full.binary & half.binary).sum() / (full.binary | half.binary).sum() > 0.75
+    np.testing.assert_allclose(half.plane.normal, full.plane.normal, atol=1e-9)
+    ground = np.concatenate([half.points, np.zeros((len(half.points), 1))], axis=1)
+    world = view.pose.apply(half.ground_from_optical.inverse().apply(ground))
+    layout = view.field.layout
+    offsets = np.array([layout.row_offset(k) for k in range(layout.rows)])
+    lateral = layout.lateral(world[:, 0], world[:, 1])
+    assert (np.min(np.abs(lateral[:, None] - offsets[None]), axis=1) < 0.10).mean() > 0.85
 
 
 # ----------------------------------------------------------------------------- (a) ground plane
@@ -188,7 +221,9 @@ def test_ground_plane_same_seed_same_plane_and_degenerate_input_raises():
 def test_nird_suppresses_weeds_and_dead_plants_on_the_ground(preset):
     view = _view(preset)
     mat = view.out.material
-    result = VegetationPipeline().run(nir=view.out.nir, depth=view.out.depth, camera=CAM)
+    # Every pixel (pixel_stride 1), so the masks compare with the renderer's material image.
+    result = VegetationPipeline(VegetationConfig(pixel_stride=1)).run(nir=view.out.nir, depth=view.out.depth,
+                                                                     camera=CAM)
     # One automatic threshold per image for both (Li's minimum cross-entropy; Otsu splits the
     # NIRD plant values into sunlit and shaded leaves instead of plants from soil).
     nir_mask = threshold_global(nir_segmentation(view.out.nir), method="li")

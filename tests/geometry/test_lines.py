@@ -67,6 +67,20 @@ def test_ransac_inliers_and_determinism():
     assert inl_a[50:].mean() > 0.98 and inl_a[:50].mean() < 0.1
 
 
+def test_ransac_scored_on_a_subset_finds_the_same_line():
+    """Hypotheses scored on 60 of the points (max_points): the same line within the fit's noise,
+    inliers and min_inliers counted on all points."""
+    truth, pts = _noisy_line(np.random.default_rng(5), outliers=50)
+    full, _ = fit_line_ransac(pts, 0.03, rng=7)
+    sub, inliers = fit_line_ransac(pts, 0.03, rng=7, max_points=60)
+    assert abs(sub.theta - full.theta) < 0.005 and abs(sub.r - full.r) < 0.005
+    assert inliers.shape == (len(pts),) and inliers[50:].mean() > 0.98
+    with pytest.raises(GeometryError, match="inliers"):
+        fit_line_ransac(pts, 0.03, rng=7, min_inliers=len(pts), max_points=60)
+    with pytest.raises(GeometryError, match="max_points"):
+        fit_line_ransac(pts, 0.03, max_points=1)
+
+
 def test_bad_input():
     with pytest.raises(GeometryError, match=r"\(N, 2\)"):
         fit_line_lstsq(np.zeros((5, 3)))

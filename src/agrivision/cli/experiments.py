@@ -31,8 +31,6 @@ SIMULATED_EXPERIMENTS = {
                       "straight / slalom, with / without GNSS."),
     "guidance-labels": ("guidance_labels", "Bakken et al. 2021 Table III without a CNN: yaw / "
                         "lateral MAE from truth masks and automatic labels."),
-    "crop-lines": ("crop_lines", "Halmetschlager et al. Table 1: detection rates of RANSAC and "
-                   "the particle filter on simulated fields."),
     "semantic-map": ("semantic_map", "Matsuzaki et al. 2018 Tables III / IV: voxel label histograms "
                      "refined by the robot's traversal in a simulated greenhouse, vs the true voxel classes."),
     "stalk-width": ("stalk_width", "Baweja et al. 2017 (StalkNet) width back end: SGBM + ellipses on a "
@@ -55,6 +53,20 @@ def _register_simulated(name: str, module: str, help_text: str) -> None:
 
 for _name, (_module, _help) in SIMULATED_EXPERIMENTS.items():
     _register_simulated(_name, _module, _help)
+
+
+@experiment_app.command("crop-lines")
+def experiment_crop_lines(
+    out: OutOption, quick: QuickOption = False, seed: SeedOption = 0,
+    spacing_prior: Annotated[bool, typer.Option(help="Give the particle filter ('pf') the field's nominal "
+                                                "row spacing (its row map) as a prior.")] = True,
+    quiet: QuietOption = False,
+) -> None:
+    """Halmetschlager et al. 2014 Table 1: detection rates of RANSAC and the particle filter on
+    simulated fields."""
+    from agrivision.experiments.crop_lines import run
+
+    _echo_lines(run(out, quick=quick, seed=seed, spacing_prior=spacing_prior), quiet)
 
 
 ModelOption = Annotated[str | None, typer.Option(

@@ -224,6 +224,9 @@ class CascadedParticleFilter:
         """Forget everything: particles drawn again from the initial ranges, same seed."""
         cfg = self.config
         self._rng = np.random.default_rng(cfg.seed)
+        self._line_ess = 0.0  # filter 1's effective sample size ratio at the last weighting
+        self._prior_std = (cfg.spacing_prior_std_fraction * cfg.spacing_prior_m
+                           if cfg.spacing_prior_m is not None else math.inf)
         self.line_particles = self._draw_lines(cfg.particles_line)
         self.spacing_particles = self._draw_spacings(cfg.particles_spacing)
         self._r_hat = math.nan  # filter-1 estimate (any pattern representative)
@@ -257,8 +260,22 @@ class CascadedParticleFilter:
             The estimate of this frame (NaN fields before any plant was seen).
         """
         code = self._code_grid(binary_grid, seen_mask)
+        first = not math.isfinite(self._r_hat)
+        estimate = self._step(code, odometry, proposal)
+        # The first frame with plants, and any frame while the pattern is not locked, is weighed
+        # again without motion: a robot entering a field gets a converged filter within a few frames.
+        for _ in range(self.config.unlocked_extra_updates):
+            if estimate.coasted or (self.spacing_locked and not first):
+                break
+            estimate = self._step(code, None, proposal)
+        return estimate
+
+    def _step(self, code: NDArray[np.int64], odometry: ArrayLike | None,
+              proposal: tuple[float, float, float] | None) -> PatternEstimate:
+        """Prediction, proposal, weights, estimates and resampling of both filters on one grid."""
         self._predict(odometry)
-        if proposal is not None:
+        if proposal is not None and (self.config.proposal_while_locked or not self.spacing_locked
+                                     or self._line_ess < self.config.low_ess_ratio):
             self._propose(code, *proposal)
 
         # Filter 1: (r, theta), eq. (1), along the pattern with the current d_hat.
@@ -271,7 +288,8 @@ class CascadedParticleFilter:
         support = float(w1[best])
         r_best, theta_best = (float(v) for v in self.line_particles[best])
         self.line_particles = self.line_particles[_low_variance_indices(w1, self._rng)]
-        self._reseed_lines(_ess_ratio(w1))
+        self._line_ess = _ess_ratio(w1)
+        self._reseed_lines(self._line_ess)
 
         # Filter 2: d, eq. (2), along r_ref + k d, k = -K .. K: the reference line is filter 1's
         # estimate, or its best particle while the estimate scores clearly worse (an unsettled
@@ -406,6 +424,8 @@ class CascadedParticleFilter:
         plant = self._pattern_counts(code, rho, np.full(len(d), theta_ref)) >> _PLANT_SHIFT  # (P, L)
         window_weight = np.where(np.abs(ks) <= inner, 2.0, 1.0)  # inner lines are in both windows
         w2 = plant @ window_weight
+        if cfg.spacing_prior_m is not None:
+            w2 = w2 * np.exp(-0.5 * ((d - cfg.spacing_prior_m) / self._prior_std) ** 2)
         return np.where(d > cfg.eps_max_m, w2, 0.0)
 
     def _spacing_half_lines(self, r_centre: float, theta: float) -> int:
@@ -497,6 +517,9 @@ class CascadedParticleFilter:
 
     def _draw_spacings(self, n: int) -> FloatArray:
         cfg = self.config
+        if cfg.spacing_prior_m is not None:
+            drawn = self._rng.normal(cfg.spacing_prior_m, self._prior_std, n)
+            return _reflect(drawn, cfg.eps_max_m, cfg.d_max_m)
         # Open at eps_max: d > eps_max strictly (uniform on (eps_max, d_max]).
         return cfg.d_max_m - self._rng.uniform(0.0, 1.0, n) * (cfg.d_max_m - cfg.eps_max_m)
 

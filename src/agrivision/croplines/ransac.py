@@ -127,6 +127,7 @@ def find_lines(
     min_inliers: int,
     max_lines: int,
     rng: np.random.Generator | int | None = 0,
+    max_points: int | None = None,
 ) -> list[RansacLine]:
     """Repeated RANSAC: best line, remove its inliers, repeat.
 
@@ -137,6 +138,8 @@ def find_lines(
         min_inliers: stop when the best remaining line has fewer inliers, >= 2.
         max_lines: at most this many lines, >= 1.
         rng: generator or seed (same seed, same lines).
+        max_points: score each line's hypotheses on at most this many of the remaining points
+            (:func:`~agrivision.geometry.lines.fit_line_ransac`); None: all.
 
     Returns:
         Lines in the order found (non-increasing inlier count in the typical case), each with
@@ -152,7 +155,8 @@ def find_lines(
     found: list[RansacLine] = []
     while len(found) < max_lines and len(remaining) >= min_inliers:
         try:
-            line, inliers = fit_line_ransac(remaining, threshold_m, iterations, gen, min_inliers)
+            line, inliers = fit_line_ransac(remaining, threshold_m, iterations, gen, min_inliers,
+                                            max_points)
         except GeometryError:
             break  # no hypothesis with min_inliers inliers (or only coincident pairs) is left
         found.append(RansacLine(line, int(inliers.sum())))
@@ -312,7 +316,8 @@ def detect_rows_ransac(
     p = _check_points(points)
     if len(p) < cfg.min_inliers:
         return None
-    lines = find_lines(p, cfg.threshold_m, cfg.iterations, cfg.min_inliers, cfg.max_lines, rng)
+    lines = find_lines(p, cfg.threshold_m, cfg.iterations, cfg.min_inliers, cfg.max_lines, rng,
+                       cfg.max_points)
     if not lines:
         return None
     bundles = cluster_parallel(lines, math.radians(cfg.angle_tol_deg), cfg.max_offset_m)

@@ -22,7 +22,7 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from agrivision.config import AgrivisionConfig
+from agrivision.config import AgrivisionConfig, ParticleFilterConfig
 from agrivision.croplines.particle import CascadedParticleFilter
 from agrivision.croplines.ransac import detect_rows_ransac
 from agrivision.croplines.vegetation import VegetationPipeline, VegetationResult
@@ -122,7 +122,7 @@ class CropLineRunner:
         """Crop lines per usable frame; unusable frames go to :attr:`skipped`."""
         self.skipped = []
         vegetation = VegetationPipeline(self.config.vegetation)
-        filters = {m: CascadedParticleFilter(self.config.particle_filter, vegetation.grid)
+        filters = {m: CascadedParticleFilter(self._filter_config(m), vegetation.grid)
                    for m in self.methods if m.startswith("pf")}
         carried: SE3 | None = None  # odometry since the last frame the filter saw
         for frame in frames:
@@ -157,6 +157,15 @@ class CropLineRunner:
                                              (ransac_ms if method == "pf" else 0.0)
                                              + 1000 * (time.perf_counter() - t0))
             yield FrameLines(frame.index, frame.stamp_ns, frame.name, lines, seg, step)
+
+    def _filter_config(self, method: str) -> ParticleFilterConfig:
+        """The configured filter for ``pf``; for ``pf-paper`` the same without our additions to the
+        paper's filter (the spacing prior, the repeated updates of unlocked frames; RANSAC proposals
+        are not given to it)."""
+        cfg = self.config.particle_filter
+        if method == "pf-paper":
+            return cfg.model_copy(update={"spacing_prior_m": None, "unlocked_extra_updates": 0})
+        return cfg
 
     def _ransac(self, points: NDArray[np.float64], index: int) -> tuple[Any, float]:
         t0 = time.perf_counter()

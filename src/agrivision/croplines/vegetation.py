@@ -13,7 +13,7 @@ Each stage is a plain function on arrays; :class:`VegetationPipeline` chains the
 2. **Height segmentation**: depth to optical-frame points
    (:meth:`~agrivision.geometry.PinholeCamera.depth_to_points`), a RANSAC ground plane
    (:func:`estimate_ground_plane`), the height of every pixel above it
-   (:func:`height_above_plane`) and the plane's ground frame (:func:`plane_frame`).
+   (:func:`~agrivision.geometry.planes.height_above_plane`) and the plane's ground frame (:func:`plane_frame`).
 3. **NIRD fusion** (:func:`nird_fusion`): ``clip(height / height_scale, 0, 1) * nir_norm``,
    the paper's pixel-wise multiplication of the two normalised maps. Weeds and dead plants
    lying on the soil are bright in NIR but have almost no height, so the product suppresses
@@ -45,6 +45,7 @@ what was expected.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -72,7 +73,6 @@ from agrivision.geometry.ground import GroundLookup, ground_lookup, ray_plane_in
 from agrivision.geometry.planes import (
     Plane,
     estimate_ground_plane,
-    height_above_plane,
     plane_frame,
     refit_plane,
 )
@@ -157,6 +157,14 @@ def _rng(rng: np.random.Generator | int | None) -> np.random.Generator:
 # ============================================================================ 1. indices
 
 
+def _range_checks(low_percentile: float, high_percentile: float, min_contrast: float) -> None:
+    if not 0.0 <= low_percentile < high_percentile <= 100.0:
+        raise DataFormatError(f"percentiles: expected 0 <= low < high <= 100, got "
+                              f"{low_percentile}, {high_percentile}")
+    if not min_contrast > 0:
+        raise DataFormatError(f"min_contrast: expected > 0, got {min_contrast}")
+
+
 def normalise_robust(values: ArrayLike, low_percentile: float = LOW_PERCENTILE,
                      high_percentile: float = HIGH_PERCENTILE,
                      min_contrast: float = MIN_CONTRAST) -> Float32Array:
@@ -176,11 +184,7 @@ def normalise_robust(values: ArrayLike, low_percentile: float = LOW_PERCENTILE,
         ``(H, W)`` float32 in ``[0, 1]`` (NaN where the input was NaN).
     """
     v = np.asarray(values, dtype=np.float64)
-    if not 0.0 <= low_percentile < high_percentile <= 100.0:
-        raise DataFormatError(f"percentiles: expected 0 <= low < high <= 100, got "
-                              f"{low_percentile}, {high_percentile}")
-    if not min_contrast > 0:
-        raise DataFormatError(f"min_contrast: expected > 0, got {min_contrast}")
+    _range_checks(low_percentile, high_percentile, min_contrast)
     finite = np.isfinite(v)
     if not finite.any():
         return np.full(v.shape, np.nan, np.float32)
@@ -208,7 +212,40 @@ def nir_segmentation(nir: ArrayLike, low_percentile: float = LOW_PERCENTILE,
     Raises:
         DataFormatError: wrong shape / dtype or NaN / inf pixels (naming ``nir``).
     """
+    arr = np.asarray(nir)
+    if arr.ndim == 2 and arr.dtype in (np.uint8, np.uint16):
+        # Percentiles of 8- / 16-bit images from their histogram: the same order statistics as
+        # np.percentile, without partitioning a float copy of every pixel.
+        _range_checks(low_percentile, high_percentile, min_contrast)
+        scale = float(np.iinfo(arr.dtype).max)
+        lo, hi = integer_percentiles(arr, (low_percentile, high_percentile)) / scale
+        gain = np.float32(1.0 / (scale * max(hi - lo, min_contrast)))
+        out = arr.astype(np.float32) * gain - np.float32(lo * scale) * gain
+        return np.clip(out, 0.0, 1.0, out=out)
     return normalise_robust(_image2d("nir", nir), low_percentile, high_percentile, min_contrast)
+
+
+def integer_percentiles(values: ArrayLike, percentiles: ArrayLike) -> FloatArray:
+    """Percentiles of a non-empty unsigned 8- or 16-bit array from its histogram.
+
+    Equal to ``np.percentile(values, percentiles)`` (linear interpolation between the order
+    statistics) at a fraction of its cost: one ``bincount`` instead of a partition of a copy.
+
+    Returns:
+        ``(len(percentiles),)`` float64 values on the input's scale.
+    """
+    arr = np.asarray(values)
+    if arr.dtype not in (np.uint8, np.uint16) or arr.size == 0:
+        raise DataFormatError(f"values: expected a non-empty uint8 / uint16 array, got {arr.dtype} "
+                              f"of size {arr.size}")
+    cumulative = np.cumsum(np.bincount(arr.reshape(-1)))
+    q = np.asarray(percentiles, dtype=np.float64)
+    position = (arr.size - 1) * q / 100.0
+    below = np.floor(position)
+    # The k-th order statistic (0-based) is the first value whose cumulative count exceeds k.
+    lower = np.searchsorted(cumulative, below, side="right").astype(np.float64)
+    upper = np.searchsorted(cumulative, np.minimum(below + 1, arr.size - 1), side="right")
+    return lower + (position - below) * (upper - lower)
 
 
 def exg(rgb: ArrayLike) -> Float32Array:
@@ -269,6 +306,19 @@ def points_from_depth(depth: ArrayLike, camera: PinholeCamera,
     Raises:
         DataFormatError: ``depth`` is not ``(H, W)`` of the camera's size, or has no valid return.
     """
+    z = depth_metres(depth, camera).astype(np.float64)
+    if normalized is None:
+        return camera.depth_to_points(np.nan_to_num(z, nan=0.0))
+    return np.stack([normalized[..., 0] * z, normalized[..., 1] * z, z], axis=-1)
+
+
+def depth_metres(depth: ArrayLike, camera: PinholeCamera, stride: int = 1) -> Float32Array:
+    """A checked ``(H, W)`` depth image (m along the optical axis) as float32, NaN where there is
+    no return (0, negative, NaN or inf); with ``stride`` every n-th pixel in each direction.
+
+    Raises:
+        DataFormatError: ``depth`` is not a float image of the camera's size, or has no valid return.
+    """
     d = np.asarray(depth)
     if d.ndim != 2 or not np.issubdtype(d.dtype, np.floating):
         hint = " (integer depth is usually millimetres: convert to metres)" if d.dtype.kind in "iu" else ""
@@ -277,15 +327,13 @@ def points_from_depth(depth: ArrayLike, camera: PinholeCamera,
     if d.shape != (camera.height, camera.width):
         raise DataFormatError(f"depth: image is {d.shape[0]}x{d.shape[1]} (HxW) but the camera is "
                               f"{camera.height}x{camera.width}; expected the camera's size")
-    d = d.astype(np.float64)
-    valid = np.isfinite(d) & (d > 0)
+    d = d[::stride, ::stride]
+    with np.errstate(invalid="ignore"):
+        valid = np.isfinite(d) & (d > 0)
     if not valid.any():
         raise DataFormatError("depth: no valid return (all pixels 0, negative or NaN); expected "
                               "depth in metres with 0 / NaN only where there is no return")
-    if normalized is None:
-        return camera.depth_to_points(np.where(valid, d, 0.0))
-    z = np.where(valid, d, np.nan)
-    return np.stack([normalized[..., 0] * z, normalized[..., 1] * z, z], axis=-1)
+    return np.where(valid, d, np.nan).astype(np.float32)
 
 
 
@@ -307,15 +355,16 @@ def nird_fusion(nir_norm: ArrayLike, height: ArrayLike, height_scale_m: float = 
     Returns:
         ``(H, W)`` float32 in ``[0, 1]``.
     """
-    n = np.asarray(nir_norm, dtype=np.float64)
-    h = np.asarray(height, dtype=np.float64)
+    n = np.asarray(nir_norm, dtype=np.float32)
+    h = np.asarray(height, dtype=np.float32)
     if n.shape != h.shape:
         raise DataFormatError(f"height: map is {h.shape} but nir_norm is {n.shape}; expected the same shape")
     if not height_scale_m > 0:
         raise DataFormatError(f"height_scale_m: expected > 0 m, got {height_scale_m}")
     with np.errstate(invalid="ignore"):
-        h_norm = np.clip(np.nan_to_num(h / height_scale_m, nan=0.0), 0.0, 1.0)
-    return (h_norm * np.nan_to_num(n, nan=0.0)).astype(np.float32)
+        # NaN heights fail the comparison and become 0, as do heights at or below the plane.
+        h_norm = np.where(h > 0, np.minimum(h * np.float32(1.0 / height_scale_m), 1.0), 0.0)
+        return (h_norm * np.nan_to_num(n, nan=0.0)).astype(np.float32)
 
 
 # ============================================================================ 4. re-projection
@@ -331,8 +380,15 @@ def _bin(values: FloatArray, xy: FloatArray, valid: BoolArray, grid: GroundGrid,
     counts = np.bincount(flat, minlength=rows * cols)
     seen = counts > 0
     if reduce == "max":
-        out = np.full(rows * cols, -np.inf)
-        np.maximum.at(out, flat, v)
+        if v.size and v.min() >= 0.0:
+            # Non-negative values (every index here): seen cells start at 0, so only the positive
+            # values (plants; NIRD is 0 on most of the soil) need the slow unbuffered maximum.
+            out = np.zeros(rows * cols)
+            positive = v > 0.0
+            np.maximum.at(out, flat[positive], v[positive])
+        else:
+            out = np.full(rows * cols, -np.inf)
+            np.maximum.at(out, flat, v)
     elif reduce == "mean":
         out = np.bincount(flat, weights=v, minlength=rows * cols) / np.maximum(counts, 1)
     else:
@@ -636,6 +692,12 @@ class _StageTimer:
             self.ms[name] = 1000.0 * (time.perf_counter() - start)
 
 
+def _planes_within(a: Plane, b: Plane, angle_deg: float, offset_m: float) -> bool:
+    """Whether two planes (normals on the same side) differ by at most ``angle_deg`` and ``offset_m``."""
+    cos_angle = float(np.clip(a.normal @ b.normal, -1.0, 1.0))
+    return (math.degrees(math.acos(cos_angle)) <= angle_deg and abs(a.offset - b.offset) <= offset_m)
+
+
 def ground_grid(config: VegetationConfig) -> GroundGrid:
     """The top-view grid of a vegetation config (its ``grid_*`` fields)."""
     return GroundGrid(config.grid_x_min_m, config.grid_x_max_m, config.grid_y_min_m,
@@ -654,10 +716,13 @@ class VegetationPipeline:
         self.grid = ground_grid(self.config)
         # Ground-ray tables of fixed camera poses (cameras without depth): one per pose.
         self._lookups: dict[tuple[PinholeCamera, bytes], GroundLookup] = {}
-        # Normalised pixel coordinates per camera (depth to points).
-        self._rays: dict[PinholeCamera, FloatArray] = {}
+        # Rays of the sampled pixels per camera, and the last plane's per-pixel ground table.
+        self._camera_rays: dict[PinholeCamera, Float32Array] = {}
+        self._ground_table: tuple[tuple[PinholeCamera, bytes], Float32Array] | None = None
         # The tracked ground plane and its inlier share at its last RANSAC fit.
         self._tracked: tuple[Plane, float] | None = None
+        # The plane the last frame returned (a tracked plane is held while refits stay close).
+        self._held: Plane | None = None
         #: Whether the last frame's plane was a fresh RANSAC fit (False: tracked).
         self.plane_refitted = False
 
@@ -694,32 +759,40 @@ class VegetationPipeline:
         timer = _StageTimer()
         with timer("total"):
             self._check_inputs(nir, rgb, red, depth, camera, ground_from_optical)
+            stride = cfg.pixel_stride
             with timer("index"):
-                pixel_values = self._index(nir, rgb, red)
+                pixel_values = self._index(*(None if image is None else np.asarray(image)[::stride, ::stride]
+                                             for image in (nir, rgb, red)))
             plane: Plane | None = None
             height: Float32Array | None = None
-            points: FloatArray | None = None
+            ground: Float32Array | None = None
             if depth is not None:
                 assert camera is not None  # _check_inputs: depth comes with its camera
                 with timer("plane"):  # point cloud + RANSAC (the paper's "3D data preparation")
-                    points = points_from_depth(depth, camera, self._normalized(camera))
-                    plane = self._ground_plane(points[::cfg.plane_stride, ::cfg.plane_stride])
+                    z = depth_metres(depth, camera, stride)
+                    rays = self._rays(camera)
+                    step = max(1, round(cfg.plane_stride / stride))  # plane_stride is in full-image px
+                    plane = self._ground_plane(rays[::step, ::step] * z[::step, ::step, None])
                     ground_from_optical = plane_frame(plane)
+                    # Ground-frame (x, y, height) of every sampled pixel: depth times its ray in
+                    # the plane frame (a table kept while the plane is held) plus the origin.
+                    ground = (z[..., None] * self._ground_rays(camera, ground_from_optical)
+                              + ground_from_optical.translation.astype(np.float32))
                 if cfg.method == "nird":
                     with timer("height"):
-                        height = height_above_plane(points, plane)
+                        height = ground[..., 2]
                     with timer("fusion"):
                         pixel_values = nird_fusion(pixel_values, height, cfg.height_scale_m)
             assert ground_from_optical is not None  # from the plane, or given (_check_inputs)
             with timer("reproject"):
-                if points is not None:
-                    grid_values, seen = reproject_to_grid(pixel_values, points, ground_from_optical,
-                                                          self.grid, True, cfg.reduce)
+                if ground is not None:  # each point moved orthogonally onto the plane (height dropped)
+                    grid_values, seen = _bin(pixel_values, ground[..., :2], np.isfinite(ground[..., 0]),
+                                             self.grid, cfg.reduce)
                 else:
                     assert camera is not None
-                    grid_values, seen = reproject_by_ground_rays(
-                        pixel_values, camera, ground_from_optical, self.grid, cfg.reduce,
-                        self._lookup(camera, ground_from_optical))
+                    lookup = self._lookup(camera, ground_from_optical)
+                    grid_values, seen = _bin(pixel_values, lookup.xy[::stride, ::stride],
+                                             lookup.valid[::stride, ::stride], self.grid, cfg.reduce)
                 grid_values, seen = fill_unseen(grid_values, seen, cfg.fill_radius_cells)
             with timer("binarize"):
                 block = block_cells(cfg.block_size_m, cfg.grid_cell_m)
@@ -731,13 +804,27 @@ class VegetationPipeline:
         return VegetationResult(pixel_values, height, grid_values, seen, binary, skeleton, ground_points,
                                 plane, ground_from_optical, self.grid, timer.ms)
 
-    def _normalized(self, camera: PinholeCamera) -> FloatArray:
-        """The undistorted normalised coordinates of every pixel of ``camera`` (kept per camera)."""
-        if camera not in self._rays:
-            if len(self._rays) >= MAX_CACHED_LOOKUPS:
-                self._rays.clear()
-            self._rays[camera] = camera.normalized_coords(camera.pixel_grid())
-        return self._rays[camera]
+    def _rays(self, camera: PinholeCamera) -> Float32Array:
+        """``(H', W', 3)`` optical-frame rays ``(x/z, y/z, 1)`` of the sampled pixels of ``camera``
+        (undistorted; kept per camera: undistorting every pixel costs more than a frame's rest)."""
+        if camera not in self._camera_rays:
+            if len(self._camera_rays) >= MAX_CACHED_LOOKUPS:
+                self._camera_rays.clear()
+            s = self.config.pixel_stride
+            xy = camera.normalized_coords(camera.pixel_grid()[::s, ::s])
+            self._camera_rays[camera] = np.concatenate([xy, np.ones(xy.shape[:2] + (1,))],
+                                                       axis=-1).astype(np.float32)
+        return self._camera_rays[camera]
+
+    def _ground_rays(self, camera: PinholeCamera, ground_from_optical: SE3) -> Float32Array:
+        """The sampled pixels' rays rotated into the plane frame, ``(H', W', 3)``: a pixel at depth
+        z is at ``z * ray + translation`` on the ground (x, y) and above it (z). Kept for the last
+        (camera, plane rotation): while the tracked plane is held the table is reused."""
+        key = (camera, ground_from_optical.rotation.tobytes())
+        if self._ground_table is None or self._ground_table[0] != key:
+            table = self._rays(camera) @ ground_from_optical.rotation.T.astype(np.float32)
+            self._ground_table = (key, table)
+        return self._ground_table[1]
 
     def _ground_plane(self, points: FloatArray) -> Plane:
         """The ground plane of a frame's (sub-sampled) points: the tracked plane refined by one
@@ -757,10 +844,15 @@ class VegetationPipeline:
             share = float(inliers.mean())
             if share >= cfg.plane_track_ratio * fitted_share and inliers.sum() >= MIN_TRACK_POINTS:
                 self.plane_refitted = False
-                return Plane(plane.normal, plane.offset, share)
+                held = self._held
+                if held is not None and _planes_within(plane, held, cfg.plane_hold_deg, cfg.plane_hold_m):
+                    plane = held  # unchanged within tolerance: the per-pixel ground table stays valid
+                self._held = Plane(plane.normal, plane.offset, share)
+                return self._held
         plane = estimate_ground_plane(points, np.random.default_rng(cfg.seed), cfg.plane_threshold_m,
                                       cfg.plane_iterations, cfg.plane_max_points, cfg.plane_min_inlier_ratio)
         self._tracked = (plane, plane.inlier_ratio)
+        self._held = plane
         self.plane_refitted = True
         return plane
 

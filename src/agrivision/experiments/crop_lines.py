@@ -38,6 +38,7 @@ CROPS = ("carrot", "onion", "radish", "unstructured")
 SEGMENTATIONS = ("nird", "nir")
 #: Frames per crop: quick / full. Seed 4 ran ten repeated runs per dataset; we run one drive.
 QUICK_FRAMES, FULL_FRAMES = 12, 60
+QUICK_PIXEL_STRIDE = 1
 #: Seed 4's camera setup (ours where the paper is silent): 0.8 m high, 45 deg down, wide lens.
 SEED4_MOUNT = MountConfig(height_m=0.8, tilt_down_deg=45.0, lateral_m=0.0, forward_m=0.0)
 SEED4_FOV_DEG = 60.0
@@ -60,10 +61,12 @@ def _truth(folder: Path) -> tuple[np.ndarray, np.ndarray]:
 
 
 def run(out: str | Path, quick: bool = False, seed: int = 0, crops: tuple[str, ...] = CROPS,
-        frames: int | None = None) -> Iterator[str]:
+        frames: int | None = None, spacing_prior: bool = True) -> Iterator[str]:
     """Run Table 1 into ``out``; yields progress lines; writes metrics.json.
 
-    ``crops`` and ``frames`` narrow the run (tests); the defaults are the full table.
+    ``crops`` and ``frames`` narrow the run (tests); the defaults are the full table. With
+    ``spacing_prior`` the filter ``pf`` gets each field's nominal row spacing (what its row map or
+    drill says) as ``particle_filter.spacing_prior_m``; ``pf-paper`` never does.
     """
     out = check_output(Path(out))
     if seed < 0:
@@ -80,12 +83,15 @@ def run(out: str | Path, quick: bool = False, seed: int = 0, crops: tuple[str, .
         folder = simulate(out, crop, EpisodeSpec(preset=crop, frames=frames, seed=seed), config)
         d_true = get_preset(crop).field.lane_spacing_m
         r_true, theta_true = _truth(folder)
+        crop_pf = pf_config.model_copy(update={"spacing_prior_m": d_true if spacing_prior else None})
         for method in SEGMENTATIONS:
             # Both columns re-project onto the depth image's ground plane: only the pixel values
             # differ (NIR x height vs NIR), as in the paper's comparison.
-            cfg = config.model_copy(update={"vegetation": VegetationConfig(method=method, seed=seed,
-                                                                           ground="depth"),
-                                            "ransac": ransac_config, "particle_filter": pf_config})
+            # --quick renders 320x240, already a quarter of the pixels: it segments every one.
+            stride = QUICK_PIXEL_STRIDE if quick else VegetationConfig().pixel_stride
+            vegetation = VegetationConfig(method=method, seed=seed, ground="depth", pixel_stride=stride)
+            cfg = config.model_copy(update={"vegetation": vegetation,
+                                            "ransac": ransac_config, "particle_filter": crop_pf})
             runner = CropLineRunner(cfg, methods=LINE_METHODS)
             hits: dict[str, list[dict[str, bool]]] = {m: [] for m in LINE_METHODS}
             source = runner.source(folder, camera)
@@ -112,6 +118,7 @@ def run(out: str | Path, quick: bool = False, seed: int = 0, crops: tuple[str, .
         "paper": {"table1_percent": PAPER_TABLE1, "timing_ms": PAPER_TIMINGS_MS},
         "tolerance": {"theta_deg": THETA_TOL_DEG, "r_m": R_TOL_M, "d_fraction": D_TOL_FRACTION},
         "frames_per_crop": frames, "image_size": f"{camera.width}x{camera.height}",
+        "spacing_prior": spacing_prior,
     }
     write_results(out, metrics, config, experiment="crop_lines")
     yield f"wrote {out / 'metrics.json'}"

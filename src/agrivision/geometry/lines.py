@@ -166,6 +166,7 @@ def fit_line_ransac(
     iterations: int = 200,
     rng: np.random.Generator | int | None = 0,
     min_inliers: int = 2,
+    max_points: int | None = None,
 ) -> tuple[Line2D, BoolArray]:
     """RANSAC: the two-point hypothesis with most inliers, refined by least squares on them.
 
@@ -175,6 +176,8 @@ def fit_line_ransac(
         iterations: number of random point pairs tried.
         rng: generator or seed (same seed, same result).
         min_inliers: fewer inliers than this raises :class:`GeometryError`.
+        max_points: draw the pairs from, and score them on, a random subset of at most this many
+            points (the refinement and ``min_inliers`` use all points); None: all points.
 
     Returns:
         The refined line and an ``(N,)`` inlier mask.
@@ -183,15 +186,23 @@ def fit_line_ransac(
     if iterations < 1:
         raise GeometryError(f"iterations: expected >= 1, got {iterations}")
     gen = np.random.default_rng(rng)
-    # Each pair's first points, then its second points (the stream the crop-line figures were
-    # measured with; any uniform pairs would do).
-    pairs = np.stack([gen.integers(0, len(p), iterations), gen.integers(0, len(p), iterations)], axis=1)
-    # One refit, then a second one only when the refit gathers at least the pair's inliers.
-    result = ransac(p, 2, _line_hypotheses, _line_distances, _line_refit, threshold, iterations, gen,
-                    refinements=2, keep_support=True, sample_indices=pairs)
-    if result.hypothesis_inliers < max(min_inliers, 2):
-        raise GeometryError(f"RANSAC found {result.hypothesis_inliers} inliers, expected at least "
-                            f"{min_inliers}")
+    if max_points is not None and max_points < 2:
+        raise GeometryError(f"max_points: expected >= 2 or None, got {max_points}")
+    if max_points is not None and len(p) > max_points:
+        # ransac() draws the subset and the pairs from it; the hypothesis is then checked on all.
+        result = ransac(p, 2, _line_hypotheses, _line_distances, _line_refit, threshold, iterations, gen,
+                        max_points=max_points, refinements=2, keep_support=True)
+        found = int(np.count_nonzero(_line_distances(result.params[None], p)[:, 0] <= threshold))
+    else:
+        # Each pair's first points, then its second points (the stream the crop-line figures were
+        # measured with; any uniform pairs would do).
+        pairs = np.stack([gen.integers(0, len(p), iterations), gen.integers(0, len(p), iterations)], axis=1)
+        # One refit, then a second one only when the refit gathers at least the pair's inliers.
+        result = ransac(p, 2, _line_hypotheses, _line_distances, _line_refit, threshold, iterations, gen,
+                        refinements=2, keep_support=True, sample_indices=pairs)
+        found = result.hypothesis_inliers
+    if found < max(min_inliers, 2):
+        raise GeometryError(f"RANSAC found {found} inliers, expected at least {min_inliers}")
     normal_x, normal_y, r = result.params
     return Line2D(float(r), float(np.arctan2(normal_y, normal_x))), result.support
 
