@@ -4,6 +4,7 @@ scores CRDA 1 against its own truth; CRBD images are scored when the data is pre
 import numpy as np
 import pytest
 
+from agrivision.croplines.curved_rows import CurvedRowModel, fit_curved_rows, fit_curved_rows_rgb
 from agrivision.croplines.image_rows import ImageRowModel, fit_image_rows, fit_image_rows_rgb
 from agrivision.errors import DataFormatError
 from agrivision.evaluation.crda import crda
@@ -48,9 +49,11 @@ def test_crbd_scores(shared_datasets, tmp_path):
     data = shared_datasets / "crbd"
     if not data.is_dir():
         pytest.skip("crbd not in the shared datasets")
-    lines = list(run(data, tmp_path / "crbd", limit=6))
+    lines = list(run(data, tmp_path / "crbd", limit=4))
     metrics = json.loads((tmp_path / "crbd" / "metrics.json").read_text())
-    assert metrics["n_images"] == 6 and 0.0 <= metrics["crda_mean"] <= 1.0
+    # The first four images (001-004): mean CRDA 0.833 with the curved-row detector (all 94: 0.809).
+    assert metrics["n_images"] == 4 and metrics["crda_mean"] > 0.75
+    assert metrics["n_tuning"] + metrics["n_heldout"] == 4
     assert (tmp_path / "crbd" / "crda_histogram.png").is_file()
     assert "CRDA mean" in lines[-1]
 
@@ -88,3 +91,78 @@ def test_rgb_rows_found_on_a_shrunk_copy():
                                truth.line(k).x_at(rows), atol=1.0)
     with pytest.raises(DataFormatError, match="H, W, 3"):
         fit_image_rows_rgb(np.zeros((H, W)))
+
+
+# ----------------------------------------------------------------------------- curved rows
+
+def _curved_truth(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Row 0's column and the spacing of a bending comb: ``u0`` quadratic in ``v`` (the rows
+    swing 40 px to the right between the bottom and the top), ``d`` linear (perspective)."""
+    d = 0.3 * (v + 60.0)
+    u0 = (W - 1) / 2 + 6.0 + 40.0 * ((H - 1 - v) / H) ** 2
+    return u0, d
+
+
+def test_curved_rows_are_recovered():
+    v = np.arange(H, dtype=float)
+    u0, d = _curved_truth(v)
+    k = np.arange(-6, 7)
+    cols = u0[:, None] + k[None, :] * d[:, None]
+    u = np.arange(W, dtype=float)
+    dist = np.abs(u[None, None, :] - cols[:, :, None]).min(axis=1)
+    score = ((dist < 0.1 * d[:, None]) & (v[:, None] > 20)).astype(float)
+    fit = fit_curved_rows(score)
+    assert fit is not None
+    # Tolerance: the three central rows' columns within 3 px of the truth in every image row
+    # from v = 40 down (3-8 % of the 30 .. 90 px spacing there; 0.51 px worst seen; the
+    # straight comb of fit_image_rows is 10.5 px off).
+    rows = np.arange(40, H)
+    truth = u0[:, None] + np.arange(-1, 2)[None, :] * d[:, None]
+    np.testing.assert_allclose(fit.central_rows(H, W)[rows], truth[rows], atol=3.0)
+    # A straight comb through one vanishing point cannot follow the bend.
+    straight = fit_image_rows(score)
+    assert straight is not None
+    assert np.abs(straight.central_rows(H, W)[rows] - truth[rows]).max() > 3.0
+
+
+def test_sparse_every_other_row_keeps_the_true_spacing():
+    """Rows of plant blobs; every second row keeps only a third of its plants (the sparse-plant
+    case where twice the spacing is the tempting answer). The fitted spacing at the bottom must
+    be the true one (within 5 %; 0.5 % seen), not twice it, and the central row within a tenth
+    of a spacing (0.2 px seen). (The straight fit also passes this one; on CRBD 088 it did not.)"""
+    rng = np.random.default_rng(3)
+    v = np.arange(H, dtype=float)
+    u0, d = (W - 1) / 2 + 0.0 * v, 0.3 * (v + 60.0)
+    score = np.zeros((H, W))
+    for k in range(-6, 7):
+        keep = 1.0 if k % 2 == 0 else 1 / 3
+        for vc in np.arange(30.0, H, 12.0):
+            if rng.random() < keep:
+                uc = u0[int(vc)] + k * d[int(vc)]
+                r = 0.07 * d[int(vc)]
+                yy, xx = np.ogrid[:H, :W]
+                score[(yy - vc) ** 2 + (xx - uc) ** 2 < r**2] = 1.0
+    fit = fit_curved_rows(score)
+    assert fit is not None
+    assert float(fit.spacing(H - 1)) == pytest.approx(float(d[-1]), rel=0.05)
+    np.testing.assert_allclose(fit.central_rows(H, W, m=1)[60:, 0], u0[60:], atol=0.1 * d[-1])
+
+
+def test_curved_model_bad_input_lines_and_scaling():
+    assert fit_curved_rows(np.zeros((H, W))) is None
+    with pytest.raises(DataFormatError, match="finite"):
+        fit_curved_rows(np.full((H, W), np.nan))
+    with pytest.raises(DataFormatError, match="H, W, 3"):
+        fit_curved_rows_rgb(np.zeros((H, W)))
+    model = CurvedRowModel(offset_coef=(160.0, -5.0, 8.0), spacing_coef=(50.0, 30.0), v_centre=119.5,
+                           v_scale=119.5, v_top=20.0, rows_used=0)
+    v = np.array([20.0, 100.0, 239.0])
+    wide = model.scaled(2.0, 1.5)
+    np.testing.assert_allclose(wide.columns(1.5 * (v + 0.5) - 0.5, [-1, 2]),
+                               2 * (model.columns(v, [-1, 2]) + 0.5) - 0.5)
+    np.testing.assert_allclose(wide.spacing(1.5 * (v + 0.5) - 0.5), 2 * model.spacing(v))
+    # A straight model row: line() goes through its columns.
+    straight = CurvedRowModel(offset_coef=(160.0, -20.0), spacing_coef=(50.0, 30.0), v_centre=119.5,
+                              v_scale=119.5, v_top=0.0, rows_used=0)
+    k = straight.central_index(H, W)
+    np.testing.assert_allclose(straight.line(k).x_at(v), straight.columns(v, [k])[:, 0], atol=1e-6)

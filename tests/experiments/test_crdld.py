@@ -136,8 +136,9 @@ def test_crdld_real_images(shared_datasets, tmp_path):
     lines = list(crdld.run(data, tmp_path, limit=8))
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     assert metrics["n_images"] == 8 and "wrote" in lines[-1]
-    # Full run (34 images): right row 88 %, |offset| median 9.1 px, |angle| median 1.47 deg.
-    # The first eight (0 .. 95) are all found, with mean errors of 0.02-0.07 row spacings.
+    # Full run (34 images, curved_rows without refinement): right row 91 %, |offset| median
+    # 8.5 px, |angle| median 2.03 deg (straight comb before: 88 %, 9.1 px, 1.47 deg).
+    # The first eight (0 .. 95) are all found, with mean errors of 0.013-0.075 row spacings.
     assert metrics["right_row_fraction"] == 1.0
     assert metrics["offset_px_median"] < 20.0
     assert metrics["angle_deg_median"] < 4.0

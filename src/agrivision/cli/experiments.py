@@ -160,7 +160,8 @@ REAL_DATA_EXPERIMENTS = {
                    "SGBM disparity on the Middlebury 2006 Aloe plant pair vs its ground truth "
                    "(Baweja et al. 2017)."),
     "cwfid": ("cwfid", "cwfid", "images/, masks/",
-              "Vegetation IoU of NDVI and NIR segmentation on CWFID's red + NIR carrot images."),
+              "Vegetation IoU on CWFID's red + NIR carrot images: SAVI (default), NDVI and NIR with "
+              "fixed, per-image and local thresholds."),
 }
 
 

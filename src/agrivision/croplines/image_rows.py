@@ -14,6 +14,9 @@ with spacing ``d(v) = D (v - v_h)`` that shrinks linearly towards the horizon.
    pull it; a per-row maximum with a line fit scored CRDA 0.48 on CRBD, this 0.68);
 4. each row's comb phase at its period, and the vanishing point column and the comb phase by
    a grid search that best explains every row's phase.
+
+Rows that bend, and a spacing search that does not prefer harmonics, are in
+:mod:`.curved_rows` (what the CRBD and CRDLD experiments now use).
 """
 
 from __future__ import annotations

@@ -263,11 +263,13 @@ class CascadedParticleFilter:
         first = not math.isfinite(self._r_hat)
         estimate = self._step(code, odometry, proposal)
         # The first frame with plants, and any frame while the pattern is not locked, is weighed
-        # again without motion: a robot entering a field gets a converged filter within a few frames.
+        # again without motion and without drawing around the proposal again (the frame's own
+        # evidence decides between the proposed and the other particles): a robot entering a field
+        # gets a converged filter within a few frames.
         for _ in range(self.config.unlocked_extra_updates):
             if estimate.coasted or (self.spacing_locked and not first):
                 break
-            estimate = self._step(code, None, proposal)
+            estimate = self._step(code, None, None)
         return estimate
 
     def _step(self, code: NDArray[np.int64], odometry: ArrayLike | None,

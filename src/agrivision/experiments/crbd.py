@@ -1,8 +1,15 @@
 """The Crop Row Benchmark Dataset (CRBD) scored with CRDA (Vidović, Cupec, Hocenski 2016).
 
-CRBD photos have neither depth nor calibration, so the detector is the image-space comb of
-:mod:`agrivision.croplines.image_rows` on an Excess-Green vegetation mask (Otsu threshold); the
-three rows nearest the image centre are scored with :func:`agrivision.evaluation.crda.crda`.
+CRBD photos have neither depth nor calibration, so the detector works in the image: the
+curved-row comb of :mod:`agrivision.croplines.curved_rows` (Excess Green of Woebbecke et al.
+1995 with Otsu's threshold; a harmonic-robust comb NCC for the spacing line; a Viterbi comb
+track per image row after Vidović et al. 2016; mean-shift refinement of the central rows and
+polynomial smoothing). The three rows nearest the image centre are scored with
+:func:`agrivision.evaluation.crda.crda`.
+
+The detector's constants were tuned on half of the images only: the images in file-name order
+are split by the parity of their index (0-based even: tuning, odd: held out), and the mean on
+the held-out half is the figure that counts; metrics.json reports both halves and all images.
 """
 
 from __future__ import annotations
@@ -14,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from agrivision.config import AgrivisionConfig
-from agrivision.croplines.image_rows import fit_image_rows_rgb
+from agrivision.croplines.curved_rows import fit_curved_rows_rgb
 from agrivision.errors import AgrivisionError, DataFormatError
 from agrivision.evaluation.crda import crda, gt_columns, read_crp
 from agrivision.experiments.common import check_output, write_results
@@ -24,6 +31,14 @@ from agrivision.io.masks import read_image, write_image
 ROWS_SCORED = 3
 WORST_SHOWN = 4
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
+#: The tuning / held-out split: image i (0-based, file-name order) is tuning when i % 2 == 0.
+SPLIT_MODULUS = 2
+SPLIT = "index parity in file-name order: even (0-based) = tuning, odd = held out"
+
+
+def is_tuning(index: int) -> bool:
+    """Whether image ``index`` (0-based position in :func:`pairs`) is in the tuning half."""
+    return index % SPLIT_MODULUS == 0
 
 
 def pairs(data: Path) -> list[tuple[Path, Path]]:
@@ -39,7 +54,7 @@ def pairs(data: Path) -> list[tuple[Path, Path]]:
 
 def detect(rgb: np.ndarray) -> np.ndarray:
     """``(H, 3)`` columns of the three detected rows nearest the centre (NaN when none)."""
-    model = fit_image_rows_rgb(rgb)
+    model = fit_curved_rows_rgb(rgb)
     h, w = rgb.shape[:2]
     if model is None:
         return np.full((h, ROWS_SCORED), np.nan)
@@ -67,7 +82,8 @@ def run(data_dir: str | Path, out: str | Path, limit: int | None = None) -> Iter
     scores: dict[str, float] = {}
     detections: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
     skipped: dict[str, str] = {}
-    for image_path, crp_path in items:
+    tuning: set[str] = set()
+    for index, (image_path, crp_path) in enumerate(items):
         try:  # the batch rule: a bad image or ground-truth file is skipped and listed
             rgb = read_image(image_path)
             if rgb.ndim != 3:
@@ -79,6 +95,8 @@ def run(data_dir: str | Path, out: str | Path, limit: int | None = None) -> Iter
             continue
         det = detect(rgb)
         scores[image_path.stem] = crda(c, d, det, m=ROWS_SCORED, image_width=w)
+        if is_tuning(index):
+            tuning.add(image_path.stem)
         gt = gt_columns(c, d, np.arange(-4, 5), w)
         detections[image_path.stem] = (rgb, gt, det)
     if not scores:
@@ -89,13 +107,22 @@ def run(data_dir: str | Path, out: str | Path, limit: int | None = None) -> Iter
     for stem in sorted(scores, key=lambda name: scores[name])[:WORST_SHOWN]:
         rgb, gt, det = detections[stem]
         write_image(out / f"worst_{stem}.png", _overlay(rgb, gt, det))
-    metrics = {"crda_mean": statistics.mean(values), "crda_median": statistics.median(values),
-               "n_images": len(values), "per_image": scores, "n_skipped": len(skipped), "skipped": skipped}
+    halves = {"tuning": [v for k, v in scores.items() if k in tuning],
+              "heldout": [v for k, v in scores.items() if k not in tuning]}
+    metrics: dict[str, object] = {"crda_mean": statistics.mean(values),
+                                  "crda_median": statistics.median(values), "n_images": len(values),
+                                  "split": SPLIT}
+    for half, vals in halves.items():
+        metrics[f"crda_mean_{half}"] = statistics.mean(vals) if vals else float("nan")
+        metrics[f"crda_median_{half}"] = statistics.median(vals) if vals else float("nan")
+        metrics[f"n_{half}"] = len(vals)
+    metrics.update(per_image=scores, n_skipped=len(skipped), skipped=skipped)
     write_results(out, metrics, AgrivisionConfig(), experiment="crbd")
     for name, why in skipped.items():
         yield f"skipped {name}: {why}"
     yield (f"CRDA mean {metrics['crda_mean']:.3f}, median {metrics['crda_median']:.3f} over "
-           f"{len(values)} images ({len(skipped)} skipped); wrote {out / 'metrics.json'}")
+           f"{len(values)} images ({len(skipped)} skipped); held-out half {metrics['crda_mean_heldout']:.3f}, "
+           f"tuning half {metrics['crda_mean_tuning']:.3f}; wrote {out / 'metrics.json'}")
 
 
 def _histogram(path: Path, values: list[float]) -> None:

@@ -4,8 +4,11 @@ CRDLD's sugar-beet photos (512x512, a Husky robot's front camera) come without c
 their labels are the centre lines of the two to four crop rows around the image centre, drawn
 6 px wide. A robot following a row needs the one it straddles (seed 1, Sec. III-C, here in
 the image): so the score is that row's image angle and its column at the bottom image row,
-detected (the image-space comb of :mod:`agrivision.croplines.image_rows` on Excess Green) against
-the label line nearest the image centre at the bottom row. ``right_row_fraction`` counts the
+detected (the curved-row comb of :mod:`agrivision.croplines.curved_rows`: Excess Green with
+Otsu's threshold, a harmonic-robust comb NCC, a Viterbi comb track per image row after
+Vidović, Cupec and Hocenski 2016, no refinement; the detected row is then the straight
+least-squares line through its columns below :data:`LABEL_SEPARATE_BELOW`) against the label
+line nearest the image centre at the bottom row. ``right_row_fraction`` counts the
 images whose detected central row lies, on average over the image rows where the labelled
 lines are drawn apart, within a quarter of the local row spacing of the labelled one (the
 spacing measured to the neighbouring labelled line in the same image row).
@@ -23,7 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agrivision.config import AgrivisionConfig
-from agrivision.croplines.image_rows import fit_image_rows_rgb
+from agrivision.croplines.curved_rows import fit_curved_rows_rgb
 from agrivision.errors import AgrivisionError, DataFormatError
 from agrivision.experiments.common import check_output, write_results
 from agrivision.geometry.lines import Line2D, fit_line_lstsq
@@ -38,6 +41,9 @@ LABEL_SEPARATE_BELOW = 0.45
 MIN_LINE_SPAN = 0.1
 #: The comb detector's periods suit CRBD-sized images: larger photos are shrunk to this width.
 DETECTION_WIDTH_PX = 256
+#: No mean-shift refinement (stage 3 of curved_rows): at 256 px only about two rows are in
+#: view, too few for its per-image-row comb fit (right row 91 % without it, 62 % with it).
+REFINE_ROWS = False
 #: The right row is found when the detected central row's mean distance to the labelled one
 #: (in local row spacings, over the image rows below LABEL_SEPARATE_BELOW) is below this.
 RIGHT_ROW_TOLERANCE = 0.25
@@ -116,11 +122,12 @@ def central_row_error(detected: Line2D, truth: Line2D, spacing_px: NDArray[np.fl
 
 def detect_central_row(rgb: NDArray[np.uint8]) -> Line2D | None:
     """The detected row nearest the image centre at the bottom row (None: no rows found)."""
-    model = fit_image_rows_rgb(rgb, max_width_px=DETECTION_WIDTH_PX)
+    model = fit_curved_rows_rgb(rgb, max_width_px=DETECTION_WIDTH_PX, refine=REFINE_ROWS)
     if model is None:
         return None
     h, w = rgb.shape[:2]
-    return model.line(model.central_index(h, w))
+    # The labels are straight lines fitted below LABEL_SEPARATE_BELOW: compare like with like.
+    return model.line(model.central_index(h, w), v_from=LABEL_SEPARATE_BELOW * h, v_to=h - 1.0)
 
 
 def _overlay(rgb: NDArray[np.uint8], truth: list[Line2D], detected: Line2D | None) -> NDArray[np.uint8]:

@@ -78,7 +78,7 @@ def run(out: str | Path, quick: bool = False, seed: int = 0, crops: tuple[str, .
     ransac_config = RansacConfig()  # merge_r_tol_m: the particle filter's eps_max_m (config.py)
     rates: dict[str, Any] = {}
     rates_nir: dict[str, Any] = {}
-    timings: dict[str, list[float]] = {"segmentation": [], **{m: [] for m in LINE_METHODS}}
+    timings: dict[str, list[float]] = {"segmentation": [], **{m: [] for m in LINE_METHODS}, "total_pf": []}
     for crop in crops:
         folder = simulate(out, crop, EpisodeSpec(preset=crop, frames=frames, seed=seed), config)
         d_true = get_preset(crop).field.lane_spacing_m
@@ -100,6 +100,8 @@ def run(out: str | Path, quick: bool = False, seed: int = 0, crops: tuple[str, .
                     timings["segmentation"].append(result.segmentation.timings_ms["total"])
                     for m in LINE_METHODS:
                         timings[m].append(result.lines[m].ms)
+                    # The whole chain of 'pf': its ms already hold the frame's RANSAC bundle.
+                    timings["total_pf"].append(result.segmentation.timings_ms["total"] + result.lines["pf"].ms)
                 truth = (float(r_true[result.index]), float(theta_true[result.index]), d_true)
                 for name, est in result.lines.items():
                     hits[name].append(line_hits(est.r, est.theta, est.d, *truth))

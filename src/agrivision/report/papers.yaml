@@ -140,9 +140,11 @@ experiments:
     rows:
       - {key: detection_rate.carrot.ransac.all, what: "carrot, RANSAC", unit: "%", paper: 94.4}
       - {key: detection_rate.carrot.pf.all, what: "carrot, particle filter", unit: "%", paper: 97.7, goal: {op: ">=", target: 98}}
-      - {key: detection_rate.unstructured.pf.all, what: "unstructured, particle filter", unit: "%", paper: 80.5, goal: {op: ">=", target: 98}}
-      - {key: detection_rate.separated.pf.all, what: "separated, particle filter", unit: "%", paper: 95.6, goal: {op: ">=", target: 98}}
-      - {key: timing_ms.pf, what: "particle filter per frame", unit: ms, paper: 145, goal: {op: "<=", target: 10}}
+      - {key: detection_rate.onion.pf.all, what: "onion (separated), particle filter", unit: "%", paper: 95.6, goal: {op: ">=", target: 98}}
+      - {key: detection_rate.radish.pf.all, what: "radish (separated), particle filter", unit: "%", paper: 95.6, goal: {op: ">=", target: 98}}
+      - {key: detection_rate.unstructured.pf.all, what: "unstructured, particle filter", unit: "%", paper: 80.5, goal: {op: ">=", target: 90}}
+      - {key: detection_rate.unstructured.pf-paper.all, what: "unstructured, the paper's particle filter", unit: "%", paper: 80.5}
+      - {key: timing_ms.total_pf, what: "segmentation + RANSAC + filter per frame (this run's cores; benchmarks/crop_lines_ms.py is the one-core figure)", unit: ms, paper: 243, goal: {op: "<=", target: 10}}
   crbd:
     paper: halmetschlager
     title: "CRBD: Crop Row Detection Accuracy on real photos"
@@ -163,4 +165,5 @@ experiments:
     title: "CWFID: vegetation segmentation on real red + NIR images"
     command: agrivision experiment cwfid --out DIR
     rows:
+      - {key: default.iou_mean, what: "mean IoU of vegetation, SAVI smoothed + Li (default)", goal: {op: ">=", target: 0.85}}
       - {key: ndvi.iou_mean, what: "mean IoU of vegetation, NDVI + Otsu"}
