@@ -34,14 +34,15 @@ from agrivision.io.bags import BagReader, ImageMsg  # noqa: E402
 from agrivision.sim.episode import EpisodeSpec, default_camera, simulate_episode  # noqa: E402
 
 #: The pipeline as it was before the speed work of 2026-12-17 (every pixel, a tracked plane
-#: re-adopted every frame, RANSAC hypotheses scored on every skeleton point, proposals every frame).
+#: re-adopted every frame, RANSAC hypotheses scored on every skeleton point and a bundle every
+#: frame for the proposals, the pattern sampled on every grid row).
 BEFORE = {"vegetation": {"pixel_stride": 1, "plane_hold_deg": 0.0, "plane_hold_m": 0.0},
           "ransac": {"max_points": None},
-          "particle_filter": {"proposal_while_locked": True, "unlocked_extra_updates": 0}}
+          "particle_filter": {"proposal_while_locked": True, "unlocked_extra_updates": 0, "row_stride": 1,
+                              "proposal_r_std_m": 0.01, "proposal_theta_std_deg": 0.5}}
 #: The paper's data preparation: a fresh RANSAC plane on all 307k points every frame.
 FRESH_PLANE = {"vegetation": {"pixel_stride": 1, "plane_stride": 1, "plane_tracking": False},
-               "ransac": {"max_points": None},
-               "particle_filter": {"proposal_while_locked": True, "unlocked_extra_updates": 0}}
+               "ransac": {"max_points": None}, "particle_filter": BEFORE["particle_filter"]}
 
 
 class Chain:
@@ -53,17 +54,22 @@ class Chain:
         self.pf = CascadedParticleFilter(config.particle_filter.model_copy(
             update=overrides.get("particle_filter", {})), self.vegetation.grid)
         self.times: dict[str, list[float]] = {"segmentation": [], "ransac": [], "pf": [], "total": []}
+        self.ransac_ran: list[float] = []  # ms of the frames whose bundle was found
         self.stages: dict[str, list[float]] = {}
 
     def frame(self, camera: object, nir: object, depth: object) -> None:
         t0 = time.perf_counter()
         seg = self.vegetation.run(nir=nir, depth=depth, camera=camera)
         t1 = time.perf_counter()
-        pattern = detect_rows_ransac(seg.points, self.ransac)
+        # As CropLineRunner: the RANSAC bundle only on frames the filter draws from (seeding).
+        ran = self.pf.wants_proposal
+        pattern = detect_rows_ransac(seg.points, self.ransac) if ran else None
         t2 = time.perf_counter()
         self.pf.update(seg.binary, seg.seen, None,
                        None if pattern is None else (pattern.r, pattern.theta, pattern.d))
         t3 = time.perf_counter()
+        if ran:
+            self.ransac_ran.append(1000 * (t2 - t1))
         for key, dt in zip(self.times, (t1 - t0, t2 - t1, t3 - t2, t3 - t0), strict=True):
             self.times[key].append(1000 * dt)
         for name, ms in seg.timings_ms.items():
@@ -72,6 +78,9 @@ class Chain:
     def medians(self) -> dict[str, object]:
         out: dict[str, object] = {k: round(statistics.median(v), 2) for k, v in self.times.items()}
         out["segmentation_stages"] = {k: round(statistics.median(v), 2) for k, v in self.stages.items()}
+        out["total_mean"] = round(statistics.mean(self.times["total"]), 2)
+        out["ransac_frames_share"] = round(len(self.ransac_ran) / len(self.times["total"]), 3)
+        out["ransac_when_run"] = round(statistics.median(self.ransac_ran), 2) if self.ransac_ran else 0.0
         return out
 
 

@@ -276,8 +276,7 @@ class CascadedParticleFilter:
               proposal: tuple[float, float, float] | None) -> PatternEstimate:
         """Prediction, proposal, weights, estimates and resampling of both filters on one grid."""
         self._predict(odometry)
-        if proposal is not None and (self.config.proposal_while_locked or not self.spacing_locked
-                                     or self._line_ess < self.config.low_ess_ratio):
+        if proposal is not None and self.wants_proposal:
             self._propose(code, *proposal)
 
         # Filter 1: (r, theta), eq. (1), along the pattern with the current d_hat.
@@ -375,6 +374,15 @@ class CascadedParticleFilter:
         np.clip(col, 0.0, cols + 2 * _PAD - 1, out=col)  # outside the grid -> padding (code 0)
         flat = col.astype(np.intp) + self._row_offsets[None, None, :]
         return code[flat].sum(axis=2, dtype=np.int64)
+
+    @property
+    def wants_proposal(self) -> bool:
+        """Whether the next update draws around a proposal: always with ``proposal_while_locked``,
+        else until the pattern is locked and whenever the track is being lost (low ESS). A caller
+        can skip finding the RANSAC bundle of a frame the filter would not use."""
+        cfg = self.config
+        return cfg.proposal_fraction > 0 and (cfg.proposal_while_locked or not self.spacing_locked
+                                              or self._line_ess < cfg.low_ess_ratio)
 
     @property
     def spacing_locked(self) -> bool:

@@ -138,9 +138,11 @@ class CropLineRunner:
                                                           carried.rpy[2]])
             carried = None
             lines: dict[str, LineEstimate] = {}
-            # The frame's RANSAC bundle (and its ms), shared by 'ransac' and the proposal of 'pf'.
+            # The frame's RANSAC bundle (and its ms), shared by 'ransac' and the proposal of 'pf'
+            # (found for 'pf' only on the frames its filter draws from it: seeding, re-seeding).
+            pf_wants = "pf" in filters and filters["pf"].wants_proposal
             pattern, ransac_ms = (self._ransac(seg.points, frame.index)
-                                  if {"ransac", "pf"} & set(self.methods) else (None, 0.0))
+                                  if "ransac" in self.methods or pf_wants else (None, 0.0))
             for method in self.methods:
                 if method == "ransac":
                     lines[method] = LineEstimate.none(ransac_ms) if pattern is None else LineEstimate(
@@ -148,13 +150,13 @@ class CropLineRunner:
                         pattern.lateral_offset_m, True, ransac_ms)
                     continue
                 proposal = None
-                if method == "pf" and pattern is not None:
+                if method == "pf" and pf_wants and pattern is not None:
                     proposal = (pattern.r, pattern.theta, pattern.d)
                 t0 = time.perf_counter()
                 est = filters[method].update(seg.binary, seg.seen, step, proposal)
                 lines[method] = LineEstimate(est.r, est.theta, est.d, est.heading_deviation_rad,
                                              est.lateral_offset_m, est.valid and not est.coasted,
-                                             (ransac_ms if method == "pf" else 0.0)
+                                             (ransac_ms if method == "pf" and pf_wants else 0.0)
                                              + 1000 * (time.perf_counter() - t0))
             yield FrameLines(frame.index, frame.stamp_ns, frame.name, lines, seg, step)
 
