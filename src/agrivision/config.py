@@ -469,7 +469,7 @@ class ParticleFilterConfig(StageConfig):
                                          "line bundle when one is given (ours, method 'pf'; 'pf-paper' gives "
                                          "none)")
     unlocked_extra_updates: int = Field(
-        2, ge=0, description="while d is not locked, weigh the same frame again up to this many times "
+        5, ge=0, description="while d is not locked, weigh the same frame again up to this many times "
                              "(ours: the filter converges on the first frames of a drive; 0: one update "
                              "per frame, as the paper)")
     proposal_while_locked: bool = Field(

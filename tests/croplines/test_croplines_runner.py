@@ -61,6 +61,19 @@ def test_bad_method_and_missing_topic(bag, tmp_path):
     result = runner.invoke(app, ["rows", "detect", str(bag), "--input", "exg", "--rgb-topic", "/nope",
                                  "-o", str(tmp_path / "b")])
     assert result.exit_code == 2 and "/nope" in result.stderr
+    result = runner.invoke(app, ["rows", "detect", str(bag), "--row-spacing", "0", "-o", str(tmp_path / "c")])
+    assert result.exit_code == 2 and "spacing_prior_m" in result.stderr and "Traceback" not in result.stderr
+
+
+def test_row_spacing_prior_reaches_the_filter_and_pf_paper_stays_the_papers():
+    from agrivision.config import AgrivisionConfig
+    from agrivision.croplines.runner import CropLineRunner
+
+    cfg = AgrivisionConfig.model_validate({"particle_filter": {"spacing_prior_m": 0.45}})
+    shipped = CropLineRunner(cfg, methods=("pf", "pf-paper"))
+    assert shipped._filter_config("pf").spacing_prior_m == 0.45
+    paper = shipped._filter_config("pf-paper")
+    assert paper.spacing_prior_m is None and paper.unlocked_extra_updates == 0
 
 
 def _drive(path, broken_at=None, depth_kind="32FC1", yaw_rate=0.03):

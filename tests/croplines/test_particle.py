@@ -301,15 +301,15 @@ def test_bad_input() -> None:
         ParticleFilterConfig(particles_line=0)
 
 
-#: With each frame's RANSAC bundle as a proposal (method "pf": drawn from until d is locked) the
-#: filter is within the tolerances from this update on (the paper's filter alone needs
-#: CONVERGE_UPDATES). Measured on these cases over seeds 5-7: the worst theta error is 2.0 deg at
-#: the 2nd update and 0.97 deg at the 3rd.
-PROPOSAL_CONVERGE_UPDATES = 3
+#: With each frame's RANSAC bundle as a proposal (method "pf": drawn from until d is locked, the
+#: first frame weighed 1 + unlocked_extra_updates times) the filter is within the tolerances from
+#: this update on (the paper's filter alone needs CONVERGE_UPDATES). Measured on these cases over
+#: seeds 5-8: within tolerance from the 1st update in all 16 runs (worst theta error 0.80 deg).
+PROPOSAL_CONVERGE_UPDATES = 1
 
 
 @pytest.mark.parametrize(("r0", "theta", "d", "missing"), CASES)
-def test_converges_within_three_updates_with_proposals(r0: float, theta: float, d: float,
+def test_converges_from_the_first_update_with_proposals(r0: float, theta: float, d: float,
                                                        missing: tuple[int, ...]) -> None:
     rng = np.random.default_rng(5)
     pf = CascadedParticleFilter(ParticleFilterConfig(seed=6), GRID)

@@ -478,3 +478,20 @@ def test_config_rejects_nonsense():
     with pytest.raises(ValidationError):
         VegetationConfig(unknown=1)
     assert ground_grid(VegetationConfig()).shape == (220, 200)  # 1 cm cells over 2.2 m x 2 m
+
+
+def test_max_binning_equals_the_unbuffered_maximum():
+    """The repeated scatter of _bin gives exactly np.maximum.at's cell maxima (many collisions)."""
+    from agrivision.croplines.vegetation import _bin
+
+    grid = GroundGrid(0.0, 1.0, -0.5, 0.5, 0.01)
+    rng = np.random.default_rng(0)
+    xy = rng.uniform([-0.1, -0.6], [1.1, 0.6], (50000, 2))
+    values = np.where(rng.random(50000) < 0.5, 0.0, rng.random(50000))
+    out, seen = _bin(values, xy, np.ones(50000, bool), grid, "max")
+    i, j, inside = grid.to_cells(xy)
+    expected = np.full(grid.shape[0] * grid.shape[1], -np.inf)
+    np.maximum.at(expected, (i * grid.shape[1] + j)[inside], values[inside])
+    np.testing.assert_array_equal(out, np.where(np.isfinite(expected), expected, 0.0).reshape(grid.shape)
+                                  .astype(np.float32))
+    assert seen.sum() == np.isfinite(expected).sum()

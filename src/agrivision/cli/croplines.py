@@ -18,8 +18,11 @@ def rows_detect(
                                         "images and CameraInfo.")],
     out: Annotated[Path, typer.Option("--out", "-o", help="Output folder.")],
     method: Annotated[str, typer.Option(help="'ransac' (per frame), 'pf' (cascaded particle filter over "
-                                        "frames, uses odometry, seeded by each frame's RANSAC bundle) or "
-                                        "'pf-paper' (the paper's filter alone).")] = "pf",
+                                        "frames, uses odometry, seeded by RANSAC bundles until the pattern "
+                                        "is locked) or 'pf-paper' (the paper's filter alone).")] = "pf",
+    row_spacing: Annotated[float | None, typer.Option(
+        min=0.0, help="The field's nominal row spacing (m, from its row map or the drill): a prior on "
+                      "the particle filter's d (particle_filter.spacing_prior_m).")] = None,
     input: Annotated[str, typer.Option("--input", help="Segmentation: nird (NIR x height, "
                                        "needs depth), nir, exg (RGB) or ndvi (NIR and the red band "
                                        "of the RGB image).")] = "nird",
@@ -52,8 +55,11 @@ def rows_detect(
 
     topics = {"nir": nir_topic, "depth": depth_topic, "rgb": rgb_topic, "camera_info": camera_info_topic,
               "odometry": odom_topic}
-    cfg = load_config(config, {"vegetation": {"method": input},
-                               "topics": {k: v for k, v in topics.items() if v is not None}})
+    overrides: dict[str, object] = {"vegetation": {"method": input},
+                                    "topics": {k: v for k, v in topics.items() if v is not None}}
+    if row_spacing is not None:
+        overrides["particle_filter"] = {"spacing_prior_m": row_spacing}
+    cfg = load_config(config, overrides)
     runner = CropLineRunner(cfg, methods=(method,))
     writer = RunWriter(out, overwrite=overwrite, command="rows detect", results_name="rows.csv")
     source = runner.source(bag)

@@ -38,6 +38,7 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from agrivision.croplines.image_rows import shrink_to_width
 from agrivision.croplines.vegetation import exg, threshold_global
 from agrivision.errors import DataFormatError
 from agrivision.geometry.lines import Line2D, fit_line_lstsq
@@ -404,17 +405,9 @@ def fit_curved_rows_rgb(rgb: ArrayLike, max_width_px: int | None = None,
             model is scaled back; the candidate periods suit images of CRBD's 320 px width.
         refine: run stage 3 (see :func:`fit_curved_rows`).
     """
-    image = np.asarray(rgb)
-    if image.ndim != 3 or image.shape[2] != 3:
-        raise DataFormatError(f"rgb: expected an (H, W, 3) image, got shape {image.shape}")
-    h, w = image.shape[:2]
-    if max_width_px is not None and w > max_width_px:
-        image = cv2.resize(image, (max_width_px, max(1, round(h * max_width_px / w))),
-                           interpolation=cv2.INTER_AREA)
+    image, factors = shrink_to_width(rgb, max_width_px)
     model = fit_curved_rows(vegetation_mask(image), refine=refine)
-    if model is None or image.shape[:2] == (h, w):
-        return model
-    return model.scaled(w / image.shape[1], h / image.shape[0])
+    return model if model is None or factors is None else model.scaled(*factors)
 
 
 __all__ = ["CurvedRowModel", "fit_curved_rows", "fit_curved_rows_rgb", "vegetation_mask"]

@@ -167,17 +167,23 @@ def fit_image_rows_rgb(rgb: ArrayLike, max_width_px: int | None = None) -> Image
             model is scaled back; the candidate periods (``MIN_PERIOD_PX`` .. ``MAX_PERIOD_PX``)
             suit images of CRBD's 320 px width.
     """
+    image, factors = shrink_to_width(rgb, max_width_px)
+    model = fit_image_rows(threshold_global(exg(image)).astype(np.float64))
+    return model if model is None or factors is None else model.scaled(*factors)
+
+
+def shrink_to_width(rgb: ArrayLike, max_width_px: int | None
+                    ) -> tuple[NDArray[np.uint8], tuple[float, float] | None]:
+    """An ``(H, W, 3)`` photo shrunk (area averaging) to at most ``max_width_px`` wide, and the
+    ``(factor_u, factor_v)`` that scale a model fitted to it back (None when not shrunk)."""
     image = np.asarray(rgb)
     if image.ndim != 3 or image.shape[2] != 3:
         raise DataFormatError(f"rgb: expected an (H, W, 3) image, got shape {image.shape}")
     h, w = image.shape[:2]
-    if max_width_px is not None and w > max_width_px:
-        image = cv2.resize(image, (max_width_px, max(1, round(h * max_width_px / w))),
-                           interpolation=cv2.INTER_AREA)
-    model = fit_image_rows(threshold_global(exg(image)).astype(np.float64))
-    if model is None or image.shape[:2] == (h, w):
-        return model
-    return model.scaled(w / image.shape[1], h / image.shape[0])
+    if max_width_px is None or w <= max_width_px:
+        return image, None
+    small = cv2.resize(image, (max_width_px, max(1, round(h * max_width_px / w))), interpolation=cv2.INTER_AREA)
+    return small, (w / small.shape[1], h / small.shape[0])
 
 
-__all__ = ["ImageRowModel", "fit_image_rows", "fit_image_rows_rgb"]
+__all__ = ["ImageRowModel", "fit_image_rows", "fit_image_rows_rgb", "shrink_to_width"]

@@ -38,6 +38,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from skimage.filters import threshold_li, threshold_otsu, threshold_triangle
 
+from agrivision.croplines.vegetation import _image2d as _band  # one input check for every band
 from agrivision.errors import DataFormatError
 
 Float32Array = NDArray[np.float32]
@@ -78,23 +79,6 @@ MIN_SPREAD = 1e-6
 
 
 # ============================================================================ input checks
-
-
-def _band(name: str, image: ArrayLike) -> NDArray[np.float64]:
-    """``(H, W)`` band as float64, integer dtypes scaled to ``[0, 1]`` by their range."""
-    arr = np.asarray(image)
-    if arr.ndim != 2:
-        raise DataFormatError(f"{name}: expected an (H, W) single-band image, got shape {arr.shape}")
-    if arr.dtype == np.bool_ or not (np.issubdtype(arr.dtype, np.integer)
-                                     or np.issubdtype(arr.dtype, np.floating)):
-        raise DataFormatError(f"{name}: expected an integer or float image, got {arr.dtype}")
-    if np.issubdtype(arr.dtype, np.integer):
-        return arr.astype(np.float64) / float(np.iinfo(arr.dtype).max)
-    out = arr.astype(np.float64)
-    if not np.all(np.isfinite(out)):
-        raise DataFormatError(f"{name}: expected finite values, got {int((~np.isfinite(out)).sum())} "
-                              "NaN / inf pixels")
-    return out
 
 
 def _bands(red: ArrayLike, nir: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:

@@ -381,11 +381,18 @@ def _bin(values: FloatArray, xy: FloatArray, valid: BoolArray, grid: GroundGrid,
     seen = counts > 0
     if reduce == "max":
         if v.size and v.min() >= 0.0:
-            # Non-negative values (every index here): seen cells start at 0, so only the positive
-            # values (plants; NIRD is 0 on most of the soil) need the slow unbuffered maximum.
+            # Non-negative values (every index here): seen cells start at 0 and only positive
+            # values can raise them. Instead of the slow unbuffered np.maximum.at, scatter the
+            # pixels whose value exceeds their cell's and repeat: each pass raises every cell
+            # hit, so it ends (after a few passes: most cells hold one or two pixels) with the
+            # exact maximum.
             out = np.zeros(rows * cols)
-            positive = v > 0.0
-            np.maximum.at(out, flat[positive], v[positive])
+            pending = v > 0.0
+            cell_of, value = flat[pending], v[pending]
+            while value.size:
+                out[cell_of] = value  # one of the colliding values wins each cell
+                higher = value > out[cell_of]
+                cell_of, value = cell_of[higher], value[higher]
         else:
             out = np.full(rows * cols, -np.inf)
             np.maximum.at(out, flat, v)
@@ -832,7 +839,8 @@ class VegetationPipeline:
         ``plane_track_ratio`` of the share at its last RANSAC fit, else a fresh RANSAC fit."""
         cfg = self.config
         finite = points.reshape(-1, 3)
-        finite = finite[np.isfinite(finite).all(axis=1)]
+        # float64 once: every distance and refit below would convert the float32 points again.
+        finite = finite[np.isfinite(finite).all(axis=1)].astype(np.float64)
         if cfg.plane_tracking and self._tracked is not None and len(finite) >= MIN_TRACK_POINTS:
             plane, fitted_share = self._tracked
             for _ in range(TRACK_REFINEMENTS):  # refit to the inliers, as RANSAC's refinement does
