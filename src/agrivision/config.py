@@ -451,8 +451,9 @@ class ParticleFilterConfig(StageConfig):
     min_counted_fraction: float = Field(
         0.25, ge=0.0, le=1.0, description="filter 1 hypotheses with fewer counted (plant + soil) "
                                           "cells than this fraction of one full-length line get w1 = 0")
-    row_stride: int = Field(2, ge=1, description="sample the pattern lines on every n-th grid row (2: "
-                                                 "every 2 cm along the rows; 2.5x faster than 1, same rates)")
+    row_stride: int = Field(2, ge=1, description="sample the pattern lines on every n-th grid row (2: every "
+                                                 "2 cm along the rows, about 2.5x faster than 1; Table 1 "
+                                                 "traces of three fields moved by at most 1 frame in 60)")
     mode_gate_r_m: float = Field(0.1, gt=0.0, description="filter 1 estimate without d: particles "
                                                          "within this of the best (m)")
     mode_gate_d_fraction: float = Field(0.15, gt=0.0, lt=1.0,

@@ -137,9 +137,11 @@ def run_demo(out: str | os.PathLike[str], datasets: str | os.PathLike[str] | Non
 
     from agrivision.experiments import guidance_labels, label_quality
 
-    yield "seed 1 Table I (automatic labels vs truth, quick):"
-    yield from ("  " + line for line in label_quality.run(out_dir / "seed1_label_quality", quick=True))
-    yield "seed 1 Table III without a CNN (quick):"
+    yield "Bakken et al. 2021 Table I (automatic labels vs truth, quick):"
+    # The straight and slalom drives (Table I); `experiment label-quality` adds the hills.
+    yield from ("  " + line for line in label_quality.run(out_dir / "seed1_label_quality", quick=True,
+                                                          drives=("straight", "slalom")))
+    yield "Bakken et al. 2021 Table III without a CNN (quick):"
     yield from ("  " + line for line in guidance_labels.run(out_dir / "seed1_guidance", quick=True))
 
     from agrivision.experiments import closed_loop
@@ -150,7 +152,7 @@ def run_demo(out: str | os.PathLike[str], datasets: str | os.PathLike[str] | Non
 
     from agrivision.experiments import crop_lines
 
-    yield "seed 4 crop lines on a short carrot drive (NIR + depth; quick):"
+    yield "Halmetschlager et al. 2014 crop lines on a short carrot drive (NIR + depth; quick):"
     yield from ("  " + line for line in crop_lines.run(out_dir / "seed4_crop_lines", quick=True,
                                                        crops=("carrot",), frames=DEMO_CROP_LINE_FRAMES))
 
@@ -160,14 +162,14 @@ def run_demo(out: str | os.PathLike[str], datasets: str | os.PathLike[str] | Non
            "network, traversal refinement, planning):")
     yield from ("  " + line for line in semantic_map.run(out_dir / "seed2_semantic_map", size="test")
                 if line.startswith(("main:", "reference:", "planning:")))
-    yield "seed 3 stalk widths from SGBM depth (simulated sorghum range, quick):"
+    yield "Baweja et al. 2017 stalk widths from SGBM depth (simulated sorghum range, quick):"
     yield from ("  " + line for line in stalk_width.run(out_dir / "seed3_stalk_width", quick=True)
                 if "stalks measured" in line)
     aloe = root / "middlebury_aloe"
     if aloe.is_dir():
         from agrivision.experiments import middlebury
 
-        yield "seed 3 SGBM on the real Middlebury Aloe pair:"
+        yield "Baweja et al. 2017: SGBM on the real Middlebury Aloe pair:"
         yield from ("  " + line for line in middlebury.run(aloe, out_dir / "seed3_middlebury"))
 
     from agrivision.report import build_report

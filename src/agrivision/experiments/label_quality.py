@@ -91,8 +91,12 @@ def _pose_error(labels: list[FrameLabel], truth: TruthPoses) -> dict[str, float]
             "gnss_lateral_mae_m": float(across.mean()), "gnss_yaw_mae_deg": float(np.degrees(base_yaw.mean()))}
 
 
-def run(out: str | Path, quick: bool = False, seed: int = 0) -> Iterator[str]:
-    """Run the experiment into ``out``; yields progress lines; writes metrics.json + figures."""
+def run(out: str | Path, quick: bool = False, seed: int = 0, drives: tuple[str, ...] | None = None
+        ) -> Iterator[str]:
+    """Run the experiment into ``out``; yields progress lines; writes metrics.json + figures.
+
+    ``drives`` narrows the run to some of ``straight``, ``slalom``, ``hills`` (the demo); the
+    default is all of them."""
     out = check_output(Path(out))
     if seed < 0:
         raise ConfigError(f"seed: expected >= 0, got {seed}")
@@ -100,7 +104,12 @@ def run(out: str | Path, quick: bool = False, seed: int = 0) -> Iterator[str]:
     frames = QUICK_FRAMES if quick else FULL_FRAMES
     model = field_model(config)
     metrics: dict[str, Any] = {}
-    for name, preset in [*DRIVES.items(), TERRAIN_DRIVE]:
+    every_drive = [*DRIVES.items(), TERRAIN_DRIVE]
+    if drives is not None and not set(drives) <= {name for name, _ in every_drive}:
+        raise ConfigError(f"drives: expected some of {[name for name, _ in every_drive]}, got {list(drives)}")
+    for name, preset in every_drive:
+        if drives is not None and name not in drives:
+            continue
         folder = simulate(out, name, EpisodeSpec(preset=preset, frames=frames, seed=seed), config)
         truth = episode_truth(folder, config, model)
         rowmap = read_rowmap(folder / layout.ROWMAP_FILE)
