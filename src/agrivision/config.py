@@ -306,7 +306,7 @@ class ControlConfig(StageConfig):
 
 
 
-#: Seed 4 vegetation stages (agrivision.croplines.vegetation).
+#: Halmetschlager et al. vegetation stages (agrivision.croplines.vegetation).
 VegetationMethod = Literal["nird", "nir", "exg", "ndvi"]
 VegetationReduce = Literal["max", "mean"]
 VegetationThreshold = Literal["adaptive", "otsu", "li"]
@@ -318,9 +318,9 @@ MIN_CONTRAST = 0.1
 
 
 class VegetationConfig(StageConfig):
-    """Parameters of :class:`agrivision.croplines.vegetation.VegetationPipeline` (seed 4 Sec. 2.1 /
-    2.2). The paper gives no values; every default is our choice, checked on the simulated
-    seed 4 fields (camera 0.8 m high, 45 deg down)."""
+    """Parameters of :class:`agrivision.croplines.vegetation.VegetationPipeline` (Halmetschlager et
+    al. 2014 Sec. 2.1 / 2.2). The paper gives no values; every default is our choice, checked on
+    the simulated fields of its Table 1 (camera 0.8 m high, 45 deg down)."""
 
     method: VegetationMethod = Field(
         "nird", description="pixel values: 'nird' (NIR x height), 'nir', 'exg', 'ndvi'")
@@ -386,8 +386,9 @@ class VegetationConfig(StageConfig):
 
 
 class RansacConfig(StageConfig):
-    """Parameters of :func:`agrivision.croplines.ransac.detect_rows_ransac` (seed 4 Sec. 2.2 gives no
-    values; all ours, for skeleton points of a 1 cm ground grid with rows 0.2 .. 1.5 m apart)."""
+    """Parameters of :func:`agrivision.croplines.ransac.detect_rows_ransac` (Halmetschlager et al.
+    2014 Sec. 2.2 gives no values; all ours, for skeleton points of a 1 cm ground grid with rows
+    0.2 .. 1.5 m apart)."""
 
     threshold_m: float = Field(0.03, gt=0.0, description="RANSAC inlier distance (m)")
     iterations: int = Field(200, ge=1, description="point pairs tried per line")
@@ -411,8 +412,8 @@ class RansacConfig(StageConfig):
 
 
 class ParticleFilterConfig(StageConfig):
-    """Parameters of :class:`agrivision.croplines.particle.CascadedParticleFilter` (seed 4 Sec. 2.3 gives only
-    ``eps_max = 0.15 .. 0.25`` m; all other defaults are ours)."""
+    """Parameters of :class:`agrivision.croplines.particle.CascadedParticleFilter` (Halmetschlager et
+    al. 2014 Sec. 2.3 gives only ``eps_max = 0.15 .. 0.25`` m; all other defaults are ours)."""
 
     particles_line: int = Field(300, ge=10, description="particles of filter 1 (r, theta)")
     particles_spacing: int = Field(300, ge=10, description="particles of filter 2 (d)")

@@ -1,6 +1,6 @@
 """Crop rows in the image of an uncalibrated forward-looking camera (for CRBD and the like).
 
-Seed 4's stages need the ground plane (depth or a calibrated mount). Benchmark photos such as
+Halmetschlager et al.'s stages need the ground plane (depth or a calibrated mount). Benchmark photos such as
 CRBD come without either, so this detector works in the image under one assumption: the rows
 are parallel lines on a flat field, so in the image they meet at a vanishing point
 ``(u_vp, v_h)`` and, in image row ``v``, lie at ``u = u_vp + (v - v_h) (s0 + k D)`` — a comb

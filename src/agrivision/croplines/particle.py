@@ -1,4 +1,4 @@
-"""Cascaded particle filter for crop-row patterns (seed 4 Sec. 2.3, eqs. (1)-(3)).
+"""Cascaded particle filter for crop-row patterns (Halmetschlager et al. Sec. 2.3, eqs. (1)-(3)).
 
 Model: parallel rows ``x cos(theta) + y sin(theta) = r + k d`` (k integer) in the ground frame
 (REP 103: x forward, y left, metres; normal form of :class:`~agrivision.geometry.lines.Line2D`,
@@ -107,7 +107,6 @@ _PAD = 1  # padding columns on each side of the grid (always code 0)
 _THETA_MIN, _THETA_MAX = math.pi / 4, 3 * math.pi / 4  # rows within 45 deg of the x axis
 
 
-# Moves into agrivision.config (nested in AgrivisionConfig) when the seed 4 stages are wired up.
 @dataclass(frozen=True)
 class PatternEstimate:
     """Per-frame output of :class:`CascadedParticleFilter`.
@@ -193,7 +192,7 @@ def guidance_from_pattern(
 
 
 class CascadedParticleFilter:
-    """Seed 4's cascaded particle filter: ``(r, theta)`` then ``d`` (module docstring).
+    """Halmetschlager et al.'s cascaded particle filter: ``(r, theta)`` then ``d`` (module docstring).
 
     Args:
         config: parameters (defaults: :class:`ParticleFilterConfig`).

@@ -1,4 +1,4 @@
-"""Top-view pictures of seed 4's ground grid with detected crop rows."""
+"""Top-view pictures of Halmetschlager et al.'s ground grid with detected crop rows."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""RANSAC crop-line detection on ground-plane points (seed 4 Sec. 2.2).
+"""RANSAC crop-line detection on ground-plane points (Halmetschlager et al. Sec. 2.2).
 
 Steps, each a function on arrays:
 
@@ -48,7 +48,6 @@ FloatArray = NDArray[np.float64]
 _MIN_RANSAC_POINTS = 2  # two points define a line hypothesis
 
 
-# Moves into agrivision.config (nested in AgrivisionConfig) when the seed 4 stages are wired up.
 @dataclass(frozen=True)
 class RansacLine:
     """A line found by RANSAC and the number of its inliers."""

@@ -1,4 +1,4 @@
-"""Red + NIR plant / soil segmentation that survives shaded soil (CWFID, seed 4's NIR stage).
+"""Red + NIR plant / soil segmentation that survives shaded soil (CWFID, Halmetschlager et al.'s NIR stage).
 
 :func:`~agrivision.croplines.vegetation.ndvi` divides by ``NIR + R``. On dark (shaded) soil
 that sum is small, so the sensor noise and the 8-bit quantisation of both bands (about one

@@ -1,7 +1,11 @@
-"""Plant / soil segmentation for crop-row detection (seed 4 Sec. 2.1 NIRD, Sec. 2.2 thinning).
+"""Plant / soil segmentation for crop-row detection (Halmetschlager et al. Sec. 2.1 NIRD, Sec. 2.2 thinning).
 
 Each stage is a plain function on arrays; :class:`VegetationPipeline` chains them from a
-:class:`VegetationConfig`:
+:class:`VegetationConfig`, on every ``pixel_stride``-th pixel of the images (for speed; 1: all).
+With depth it computes stages 2 and 4 together: each sampled pixel's ground x, y and height are
+its depth times its ray in the plane frame (a table kept while the tracked plane is held) plus
+the frame origin, the same numbers :func:`reproject_to_grid` and
+:func:`~agrivision.geometry.planes.height_above_plane` give from the point cloud:
 
 1. **Vegetation index** per pixel, normalised to ``[0, 1]``:
 
@@ -21,7 +25,7 @@ Each stage is a plain function on arrays; :class:`VegetationPipeline` chains the
 4. **Re-projection** onto the estimated ground plane (:func:`reproject_to_grid`): each
    pixel's 3-D point is projected *orthogonally* onto the plane and binned into a
    :class:`~agrivision.geometry.grid.GroundGrid` (top view, metres per cell stated there). A
-   leaf's top lands above its foot, which removes the height / perspective bias of seed 4
+   leaf's top lands above its foot, which removes the height / perspective bias of the paper's
    Fig. 1. Cameras without depth map each pixel along its ray to a known ground plane
    (:func:`reproject_by_ground_rays`, flat-ground assumption).
 5. **Binarisation** (:func:`binarize`): a local-mean adaptive threshold over seen cells only
@@ -197,7 +201,7 @@ def normalise_robust(values: ArrayLike, low_percentile: float = LOW_PERCENTILE,
 def nir_segmentation(nir: ArrayLike, low_percentile: float = LOW_PERCENTILE,
                      high_percentile: float = HIGH_PERCENTILE,
                      min_contrast: float = MIN_CONTRAST) -> Float32Array:
-    """Normalised NIR image (seed 4's NIR segmentation input): plants bright, soil dark.
+    """Normalised NIR image (Halmetschlager et al.'s NIR segmentation input): plants bright, soil dark.
 
     Integer images are first scaled by their dtype's maximum (uint8 / 255, uint16 / 65535);
     float images are taken as reflectance in ``[0, 1]``. Then :func:`normalise_robust`
@@ -341,7 +345,7 @@ def depth_metres(depth: ArrayLike, camera: PinholeCamera, stride: int = 1) -> Fl
 
 
 def nird_fusion(nir_norm: ArrayLike, height: ArrayLike, height_scale_m: float = 0.10) -> Float32Array:
-    """NIRD fusion (seed 4 Sec. 2.1): normalised height times normalised NIR, pixel-wise.
+    """NIRD fusion (Halmetschlager et al. Sec. 2.1): normalised height times normalised NIR, pixel-wise.
 
     ``out = clip(height / height_scale_m, 0, 1) * nir_norm``: plants taller than
     ``height_scale_m`` count fully, anything on the ground (soil, flat weeds, dead plants)
@@ -412,7 +416,7 @@ def reproject_to_grid(
     project_points_to_plane: bool = True,
     reduce: Reduce = "max",
 ) -> tuple[Float32Array, BoolArray]:
-    """Re-project pixel values onto the ground plane as a top-view grid (seed 4 Fig. 1, right).
+    """Re-project pixel values onto the ground plane as a top-view grid (Halmetschlager et al. Fig. 1, right).
 
     With ``project_points_to_plane`` each pixel's 3-D point is moved orthogonally onto the
     plane (its ground x, y; height dropped), so a plant's top lands above its foot. Without,
@@ -468,7 +472,7 @@ def reproject_by_ground_rays(
 ) -> tuple[Float32Array, BoolArray]:
     """Top-view grid for a camera without depth: each pixel goes along its ray to the plane
     z = 0 of ``ground_from_optical`` (flat-ground assumption; plants are drawn where their
-    leaves' rays hit the ground, i.e. with seed 4 Fig. 1's height bias).
+    leaves' rays hit the ground, i.e. with Halmetschlager et al. Fig. 1's height bias).
 
     Args:
         values: ``(H, W)`` pixel values of ``camera``'s size.
@@ -559,7 +563,7 @@ def binarize(
     offset: float = 0.05,
     method: Threshold = "adaptive",
 ) -> BoolArray:
-    """Binarise the top-view grid (seed 4: "adaptive thresholding"), only where ``seen``.
+    """Binarise the top-view grid (Halmetschlager et al.: "adaptive thresholding"), only where ``seen``.
 
     ``"adaptive"``: a cell is vegetation when its value exceeds the mean of the *seen* cells
     in its ``block x block`` neighbourhood by more than ``offset`` (a local-mean threshold
@@ -624,7 +628,7 @@ def close_mask(binary: ArrayLike, radius_cells: int = 3) -> BoolArray:
 
 
 def skeletonize_mask(binary: ArrayLike) -> BoolArray:
-    """Thin vegetation areas to one-cell-wide chains (seed 4 Sec. 2.2, scikit-image skeleton).
+    """Thin vegetation areas to one-cell-wide chains (Halmetschlager et al. Sec. 2.2, scikit-image skeleton).
 
     Unlike a centre-of-mass reduction, the skeleton keeps the extent and direction of
     elongated rows that appear as one connected area.
@@ -657,8 +661,9 @@ class VegetationResult:
     """Output of :meth:`VegetationPipeline.run`.
 
     Attributes:
-        pixel_values: ``(H, W)`` float32 segmentation image before re-projection, ``[0, 1]``.
-        height: ``(H, W)`` float32 height above the plane (m; NaN without depth) or None.
+        pixel_values: ``(H', W')`` float32 segmentation image before re-projection, ``[0, 1]``,
+            of every ``pixel_stride``-th pixel (``H' = ceil(H / pixel_stride)``).
+        height: ``(H', W')`` float32 height above the plane (m; NaN without depth) or None.
         grid_values: ``(rows, cols)`` float32 top-view values (0 where unseen).
         seen: ``(rows, cols)`` bool cells that received pixels.
         binary: ``(rows, cols)`` bool vegetation cells (binarised, then closed).

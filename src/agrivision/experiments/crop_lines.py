@@ -1,4 +1,4 @@
-"""Seed 4 Table 1: crop-line detection rates of RANSAC and the cascaded particle filter.
+"""Halmetschlager et al. Table 1: crop-line detection rates of RANSAC and the cascaded particle filter.
 
 Simulated drives along carrot (dense, elongated rows), onion and radish (separated plants)
 and unstructured rows, all with weeds and dead plants lying near the ground, 10 % gaps, and a
@@ -36,10 +36,10 @@ from agrivision.sim.presets import get_preset
 
 CROPS = ("carrot", "onion", "radish", "unstructured")
 SEGMENTATIONS = ("nird", "nir")
-#: Frames per crop: quick / full. Seed 4 ran ten repeated runs per dataset; we run one drive.
+#: Frames per crop: quick / full. Halmetschlager et al. ran ten repeated runs per dataset; we run one drive.
 QUICK_FRAMES, FULL_FRAMES = 12, 60
 QUICK_PIXEL_STRIDE = 1
-#: Seed 4's camera setup (ours where the paper is silent): 0.8 m high, 45 deg down, wide lens.
+#: Halmetschlager et al.'s camera setup (ours where the paper is silent): 0.8 m high, 45 deg down, wide lens.
 SEED4_MOUNT = MountConfig(height_m=0.8, tilt_down_deg=45.0, lateral_m=0.0, forward_m=0.0)
 SEED4_FOV_DEG = 60.0
 PAPER_TABLE1 = {"ransac": {"carrot": 94.4, "unstructured": 75.5, "separated": 62.9},

@@ -1,4 +1,4 @@
-"""Seed 4 on real red + NIR images: vegetation IoU on CWFID (Haug and Ostermann 2014).
+"""Halmetschlager et al. on real red + NIR images: vegetation IoU on CWFID (Haug and Ostermann 2014).
 
 The Crop/Weed Field Image Dataset holds top-down images of a carrot field taken by the
 Bonirob robot with a two-band camera. Layout (``SOURCE.md`` of the shared copy):
