@@ -843,9 +843,12 @@ class VegetationPipeline:
         total-least-squares fit to its inliers while its inlier share stays above
         ``plane_track_ratio`` of the share at its last RANSAC fit, else a fresh RANSAC fit."""
         cfg = self.config
-        finite = points.reshape(-1, 3)
-        # float64 once: every distance and refit below would convert the float32 points again.
-        finite = finite[np.isfinite(finite).all(axis=1)].astype(np.float64)
+        # Tracking refits to an evenly spread subset of about plane_max_points (the points a RANSAC
+        # hypothesis is scored on): a plane's fit does not need ~19k points per frame. float64
+        # once: every distance and refit below would convert float32 points again.
+        spread = points.reshape(-1, 3)
+        spread = spread[::max(1, -(-len(spread) // cfg.plane_max_points))]
+        finite = spread[np.isfinite(spread).all(axis=1)].astype(np.float64)
         if cfg.plane_tracking and self._tracked is not None and len(finite) >= MIN_TRACK_POINTS:
             plane, fitted_share = self._tracked
             for _ in range(TRACK_REFINEMENTS):  # refit to the inliers, as RANSAC's refinement does
