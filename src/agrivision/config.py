@@ -337,7 +337,8 @@ class VegetationConfig(StageConfig):
                                             "(index units; NIR scaled to [0, 1])")
     plane_threshold_m: float = Field(0.02, gt=0.0, description="RANSAC ground-plane inlier distance")
     plane_iterations: int = Field(200, ge=1, description="RANSAC ground-plane hypotheses")
-    plane_max_points: int = Field(5000, ge=3, description="points that score each hypothesis")
+    plane_max_points: int = Field(5000, ge=3, description="points that score each RANSAC hypothesis, and "
+                                                          "that a tracked plane is refitted to (evenly spread)")
     plane_min_inlier_ratio: float = Field(0.2, ge=0.0, le=1.0,
                                           description="smaller share of ground points: no plane")
     plane_stride: int = Field(
