@@ -53,6 +53,10 @@ def sim_field(
                                                     "parameter, KEY=VALUE (repeatable).")] = None,
     stereo_baseline: Annotated[float | None, typer.Option(help="Also render a right camera "
                                                           "this far to the right (m).")] = None,
+    randomise_appearance: Annotated[bool, typer.Option(
+        help="Domain randomisation: draw textures (soil clods and stones, straw fibres, leaf veins), "
+             "light and camera effects (white balance, noise, blur, vignetting, JPEG) from the "
+             "preset's seeded ranges; masks and depth stay exact.")] = False,
     preview: Annotated[bool, typer.Option(help="Write preview.png, a contact sheet.")] = False,
     overwrite: Annotated[bool, typer.Option(help="Replace a non-empty output folder.")] = False,
     config: Annotated[Path | None, typer.Option("--config", "-c", help="YAML config (camera, "
@@ -64,6 +68,7 @@ def sim_field(
     Examples:
         agrivision sim field --preset strawberry-slalom --frames 60 --seed 1 --out runs/slalom
         agrivision sim field --preset carrot --field weed_density_per_m2=10 --preview -o runs/c
+        agrivision sim field --preset sugar-beet --randomise-appearance --preview -o runs/beet
     """
     from agrivision.config import load_config
     from agrivision.io.episode import PREVIEW_FILE
@@ -78,7 +83,7 @@ def sim_field(
         raise ConfigError(f"--frames: expected at least 1 frame, got {frames}")
     spec = EpisodeSpec(preset=preset, frames=frames, seed=seed, row=row,
                        direction=-1 if backwards else 1, stereo_baseline_m=stereo_baseline,
-                       field_overrides=overrides)
+                       randomise_appearance=randomise_appearance, field_overrides=overrides)
     spec.resolved_preset()  # fail on a bad preset / parameter before any output is made
     cfg = load_config(config)
     with progress_bar(f"rendering {preset}", quiet, total=frames) as ticker:

@@ -32,10 +32,11 @@ from agrivision.io.masks import write_label_png16, write_mask_png
 from agrivision.io.rowmap import write_rowmap_geojson
 from agrivision.io.runs import MANIFEST_NAME, mark_run
 from agrivision.io.sync import Trajectory
+from agrivision.sim.appearance import EpisodeAppearance, draw_episode_appearance, draw_frame_appearance
 from agrivision.sim.field import Field as SimField
 from agrivision.sim.field import FieldSpec, build_field
 from agrivision.sim.gnss import GnssTrack, field_to_enu, simulate_gnss, simulate_odometry, survey_rows
-from agrivision.sim.presets import Preset, get_preset
+from agrivision.sim.presets import PRESETS, Preset, get_preset
 from agrivision.sim.render import Renderer, Rendering
 from agrivision.sim.trajectory import BaseTrajectory, drive
 
@@ -44,7 +45,8 @@ EPOCH_NS = 1_601_719_200_000_000_000
 #: Field origin (WGS84): NMBU, Ås, Norway, where seed 1's strawberry data was recorded.
 DEFAULT_ORIGIN = (59.6603, 10.7817, 95.0)
 #: Random streams derived from the episode seed (field, drive, GNSS, odometry, survey, render).
-_STREAMS = {"field": 0, "drive": 1, "gnss": 2, "odom": 3, "survey": 4, "render": 5, "imu": 6}
+_STREAMS = {"field": 0, "drive": 1, "gnss": 2, "odom": 3, "survey": 4, "render": 5, "imu": 6,
+            "appearance": 7}
 #: Seconds of GNSS / IMU / odometry recorded after the last image.
 SENSOR_PAD_S = 0.5
 #: Roll / pitch noise of the simulated IMU orientation (deg, 1 sigma; a tactical-grade AHRS).
@@ -82,6 +84,8 @@ class EpisodeSpec(BaseModel):
     direction: int = Field(1, description="+1 along the rows' +x, -1 back along -x")
     start_x_m: float = Field(2.0, ge=0.0)
     stereo_baseline_m: float | None = Field(None, gt=0.0, description="render a right image")
+    randomise_appearance: bool = Field(False, description="draw textures, light and camera effects "
+                                       "from the preset's appearance ranges (domain randomisation)")
     field_overrides: dict[str, object] = Field(default_factory=dict)
     origin: tuple[float, float, float] = DEFAULT_ORIGIN
     topics: Topics = Topics()
@@ -96,7 +100,8 @@ class EpisodeSpec(BaseModel):
             problem = err.errors()[0]
             key = ".".join(str(p) for p in problem["loc"]) or "field"
             raise ConfigError(f"field {key}: {problem['msg']} (got {problem.get('input')!r})") from err
-        return Preset(preset.description, spec, preset.drive, preset.lighting, preset.sensor)
+        return Preset(preset.description, spec, preset.drive, preset.lighting, preset.sensor,
+                      preset.appearance)
 
 
 @dataclass(frozen=True)
@@ -174,6 +179,10 @@ def simulate_episode(
     config = config or AgrivisionConfig()
     preset = spec.resolved_preset()
     out = Path(out_dir)
+    if spec.randomise_appearance and preset.appearance is None:
+        with_ranges = [name for name, p in PRESETS.items() if p.appearance is not None]
+        raise ConfigError(f"preset '{spec.preset}' has no appearance ranges to randomise; "
+                          f"presets with ranges: {', '.join(with_ranges)}")
 
     field = build_field(preset.field, seed=int(_stream(spec.seed, "field").integers(2**31)))
     row = field.layout.rows // 2 if spec.row is None else spec.row
@@ -207,13 +216,15 @@ def simulate_episode(
     renderer = Renderer(field.scene)
     footprint = Renderer(field.ground_scene)
     render_rng = _stream(spec.seed, "render")
+    appearance = _episode_appearance(spec, preset)
     stamps = EPOCH_NS + np.rint(traj.times_s * 1e9).astype(np.int64)
     base_poses = traj.poses()
     topics = spec.topics
 
     write_rowmap_geojson(out / layout.ROWMAP_FILE, rowmap)
     write_resolved_config(out, config)
-    _write_scene(out, spec, preset, field, row, camera, mount)
+    _write_scene(out, spec, preset, field, row, camera, mount,
+                 None if appearance is None else appearance[0])
     truth = out / layout.TRUTH_DIR
     events = _sensor_events(gnss, odom, topics, _stream(spec.seed, "imu"))
     renderings: list[Rendering] = []
@@ -224,12 +235,16 @@ def simulate_episode(
                 events[pending][1](bag)
                 pending += 1
             pose = base @ mount.base_from_optical
+            if appearance is None:
+                lighting, sensor, texture = preset.lighting, preset.sensor, None
+            else:
+                look = draw_frame_appearance(preset.appearance, appearance[0], preset.sensor, appearance[1])
+                lighting, sensor, texture = look.lighting, look.sensor, look.texture
             if spec.stereo_baseline_m:
                 view, right = renderer.render_stereo(camera, pose, spec.stereo_baseline_m,
-                                                     preset.lighting, preset.sensor, render_rng)
+                                                     lighting, sensor, render_rng, texture)
             else:
-                view, right = renderer.render(camera, pose, preset.lighting, preset.sensor,
-                                              render_rng), None
+                view, right = renderer.render(camera, pose, lighting, sensor, render_rng, texture), None
             _write_frame(bag, truth, topics, k, int(stamp), camera, view, right,
                          spec.stereo_baseline_m or 0.0)
             ground_cls, ground_strip = footprint.render_labels(camera, pose)
@@ -246,6 +261,19 @@ def simulate_episode(
     _write_truth_poses(truth, traj, stamps, origin)
     mark_run(out, "sim field", [e for e in layout.EPISODE_ENTRIES if (out / e).exists()], complete=True)
     return EpisodeSummary(out, spec.frames, row, field.scene.n_triangles), renderings
+
+
+def _episode_appearance(spec: EpisodeSpec, preset: Preset
+                        ) -> tuple[EpisodeAppearance, np.random.Generator] | None:
+    """The episode's appearance draw and the generator of its per-frame draws (None unless
+    ``spec.randomise_appearance``). A stream of its own: the other streams, and so the field,
+    drive and sensor noise, are the same with and without randomisation."""
+    if not spec.randomise_appearance or preset.appearance is None:
+        return None
+    rng = _stream(spec.seed, "appearance")
+    episode = draw_episode_appearance(preset.appearance, preset.lighting, rng,
+                                      texture_seed=int(rng.integers(2**31)))
+    return episode, rng
 
 
 def _write_frame(bag: BagWriter, truth: Path, topics: Topics, k: int, stamp: int,
@@ -312,7 +340,7 @@ def _write_truth_poses(truth: Path, traj: BaseTrajectory, stamps: np.ndarray, or
 
 
 def _write_scene(out: Path, spec: EpisodeSpec, preset: Preset, field: SimField, row: int,
-                 camera: PinholeCamera, mount: Mount) -> None:
+                 camera: PinholeCamera, mount: Mount, appearance: EpisodeAppearance | None = None) -> None:
     scene = {
         "episode": spec.model_dump(mode="json"),
         "preset": {"description": preset.description, "drive": preset.drive,
@@ -331,6 +359,11 @@ def _write_scene(out: Path, spec: EpisodeSpec, preset: Preset, field: SimField, 
                   "yaw_rad": mount.yaw},
         "frames": {"field": "x along the rows, y left, z up; treated as local ENU at origin"},
     }
+    if appearance is not None and preset.appearance is not None:
+        scene["appearance"] = {
+            "ranges": preset.appearance.model_dump(mode="json", exclude_none=True),
+            "episode": {"lighting": asdict(appearance.lighting), "texture": asdict(appearance.texture)},
+            "per_frame": "light, camera effects and material colours drawn per frame from the ranges"}
     write_text_atomic(out / layout.SCENE_FILE, yaml.safe_dump(scene, sort_keys=False))
 
 

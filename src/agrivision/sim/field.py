@@ -35,7 +35,7 @@ from agrivision.sim.terrain import RowLayout, Terrain
 
 FloatArray = NDArray[np.float64]
 
-Crop = Literal["strawberry", "carrot", "onion", "radish", "unstructured"]
+Crop = Literal["strawberry", "carrot", "onion", "radish", "unstructured", "sugarbeet", "maize"]
 LaneCover = Literal["soil", "straw", "offshoots"]
 
 #: Ground mesh resolution along the rows (m) and the largest step across them (m).
@@ -79,6 +79,10 @@ class FieldSpec(BaseModel):
     plant_size_m: float = pydantic.Field(0.30, gt=0.0, description="plant diameter")
     plant_height_m: float = pydantic.Field(0.20, gt=0.0)
     leaves_per_plant: int = pydantic.Field(24, ge=1, le=400)
+    leaf_fold: float = pydantic.Field(0.0, ge=0.0, le=1.0, description="leaf edges raised by this "
+                                      "share of the half width (a V-shaped blade; 0 = flat quads)")
+    leaf_droop: float = pydantic.Field(0.0, ge=0.0, le=1.0, description="leaf tips bent down by this "
+                                       "share of the leaf length (an arched blade; 0 = straight)")
     thin_plants: bool = pydantic.Field(False, description="sparse, small plants (seed 1 Fig. 2a)")
     gap_probability: float = pydantic.Field(0.0, ge=0.0, lt=1.0, description="share of plants missing")
     missing_rows: tuple[int, ...] = ()
@@ -301,11 +305,47 @@ def leaf_quads(centres: FloatArray, yaw: FloatArray, tilt: FloatArray, length: F
     return corners.reshape(-1, 3), tris
 
 
+def leaf_mesh(centres: FloatArray, yaw: FloatArray, tilt: FloatArray, length: FloatArray,
+              width: FloatArray, fold: float = 0.0, droop: float = 0.0
+              ) -> tuple[FloatArray, NDArray[np.int64]]:
+    """Leaves that are not flat: ``(6N, 3)`` vertices and ``(4N, 3)`` triangles (triangle k of
+    every leaf in block k, as :func:`leaf_quads` orders its two).
+
+    The blade of :func:`leaf_quads` with its midrib bent down by ``droop * length * s^2`` at the
+    share ``s`` of its length (an arched leaf) and its edges at mid length raised by ``fold``
+    times the half width (a V-shaped blade): base, left, midrib, right at mid length, tip;
+    triangles base-left-mid, base-mid-right, mid-left-tip, mid-tip-right. ``fold = droop = 0``
+    gives :func:`leaf_quads`' flat diamonds exactly.
+    """
+    if fold == 0 and droop == 0:
+        return leaf_quads(centres, yaw, tilt, length, width)
+    n = len(centres)
+    along = np.stack([np.cos(tilt) * np.cos(yaw), np.cos(tilt) * np.sin(yaw), np.sin(tilt)], -1)
+    across = np.stack([-np.sin(yaw), np.cos(yaw), np.zeros(n)], -1)
+    up = np.array([0.0, 0.0, 1.0])
+
+    def midrib(share: float) -> FloatArray:
+        return (centres + share * length[:, None] * along
+                - (droop * share**2 * length)[:, None] * up)
+
+    mid, tip = midrib(0.5), midrib(1.0)
+    half = (width / 2)[:, None] * across
+    raise_ = (fold * width / 2)[:, None] * up
+    vertices = np.stack([centres, mid - half + raise_, mid, mid + half + raise_, tip], 1)
+    base = 5 * np.arange(n)
+    b, left, m, right, t = base, base + 1, base + 2, base + 3, base + 4
+    tris = np.concatenate([np.stack(corners, -1) for corners in
+                           ((b, left, m), (b, m, right), (m, left, t), (m, t, right))])
+    return vertices.reshape(-1, 3), tris
+
+
 def leaf_scene(corners: FloatArray, tris: NDArray[np.int64], leaf_instance: NDArray[np.int64],
                 leaf_strip: NDArray[np.int64], leaf_class: NDArray[np.int64], material: int,
                 leaf_rgb: FloatArray, leaf_nir: FloatArray) -> Scene:
-    """Scene of leaf quads with per-leaf attributes repeated for both triangles."""
-    rep = lambda a: np.concatenate([a, a])  # noqa: E731 -- the two triangles of each quad
+    """Scene of leaves (:func:`leaf_quads`, :func:`leaf_mesh`) with per-leaf attributes repeated
+    for each of a leaf's triangles (blocks of one triangle per leaf)."""
+    per_leaf = len(tris) // len(leaf_instance) if len(leaf_instance) else 2
+    rep = lambda a: np.concatenate([a] * per_leaf)  # noqa: E731 -- one copy per triangle block
     n = len(tris)
     return Scene(
         vertices=corners.astype(np.float32), triangles=tris.astype(np.int32),
@@ -322,6 +362,10 @@ _CROP_SHAPES = {
     "onion": (1.10, 0.05, (60.0, 88.0), 0.15),
     "radish": (0.50, 0.35, (5.0, 35.0), 0.3),
     "unstructured": (0.45, 0.35, (5.0, 50.0), 0.8),
+    # Young sugar beet: broad blades on petioles, a rosette half as high as wide.
+    "sugarbeet": (0.50, 0.32, (20.0, 60.0), 0.5),
+    # Young maize (V3-V6): few long, narrow blades rising from the stem and arching over.
+    "maize": (0.75, 0.09, (25.0, 65.0), 1.0),
 }
 
 
@@ -379,7 +423,7 @@ def _plants(layout: RowLayout, terrain: Terrain, spec: FieldSpec, rng: np.random
     if spec.crop == "onion":
         length = np.maximum(length, spec.plant_height_m * scale)
     width = width_f * size * scale * rng.uniform(0.7, 1.2, n)
-    corners, tris = leaf_quads(base, yaw, tilt, length, width)
+    corners, tris = leaf_mesh(base, yaw, tilt, length, width, spec.leaf_fold, spec.leaf_droop)
     autumn = rng.uniform(size=n) < spec.autumn_share
     shade = rng.uniform(0.75, 1.25, n)
     rgb = np.where(autumn[:, None], AUTUMN_RGB, LEAF_RGB) * shade[:, None]

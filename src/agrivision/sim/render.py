@@ -19,6 +19,7 @@ effects.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import cv2
 import numpy as np
@@ -166,15 +167,30 @@ class SensorModel:
         exposure: gain on the linear radiance.
         noise_sigma: Gaussian noise, in 8-bit grey levels.
         blur_sigma_px: Gaussian blur (0 = none), e.g. for motion or defocus.
+        white_balance: linear gains on red, green and blue (a camera's white balance that is
+            off); NIR is left alone.
+        vignetting: share of the brightness lost in the image corners (``1 - v r^2`` with r
+            the distance from the centre over the half diagonal; 0 = none).
+        jpeg_quality: the RGB image is JPEG-encoded and decoded at this quality (1-100; 0 =
+            none), as a compressed image topic delivers it.
     """
 
     exposure: float = 1.0
     noise_sigma: float = 2.0
     blur_sigma_px: float = 0.0
+    white_balance: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    vignetting: float = 0.0
+    jpeg_quality: int = 0
 
     def __post_init__(self) -> None:
         if not self.exposure > 0 or self.noise_sigma < 0 or self.blur_sigma_px < 0:
             raise ConfigError("sensor: expected exposure > 0, noise_sigma >= 0, blur_sigma_px >= 0")
+        if len(self.white_balance) != 3 or not all(g > 0 for g in self.white_balance):
+            raise ConfigError(f"sensor white_balance: expected three gains > 0, got {self.white_balance}")
+        if not 0 <= self.vignetting < 1:
+            raise ConfigError(f"sensor vignetting: expected a share in [0, 1), got {self.vignetting}")
+        if not 0 <= self.jpeg_quality <= 100:
+            raise ConfigError(f"sensor jpeg_quality: expected 0 (none) or 1-100, got {self.jpeg_quality}")
 
 
 @dataclass
@@ -278,6 +294,7 @@ class Renderer:
         lighting: Lighting = Lighting(),
         sensor: SensorModel | None = SensorModel(),
         rng: np.random.Generator | None = None,
+        texture: SurfaceShader | None = None,
     ) -> Rendering:
         """Render one view.
 
@@ -287,6 +304,8 @@ class Renderer:
             lighting: sun and sky.
             sensor: camera effects (None = ideal, noise-free images).
             rng: noise generator (required when ``sensor.noise_sigma > 0``).
+            texture: per-pixel albedo shader at the hit points
+                (:class:`agrivision.sim.appearance.SurfaceTexture`); None = the scene's albedo.
         """
         h, w = camera.height, camera.width
         d_opt = self._optical_rays(camera)
@@ -319,7 +338,11 @@ class Renderer:
         if lighting.flash > 0:
             irradiance += self._flash(lighting.flash, normals, d_world, t_hit, hit)
         # RGB and NIR shaded, exposed and noised together as one 4-channel image.
-        radiance = np.take(self._albedo, idx, axis=0) * irradiance[:, None]
+        albedo = np.take(self._albedo, idx, axis=0)
+        if texture is not None:
+            points = origin + d_world * np.where(hit, t_hit, np.float32(0.0))[:, None]
+            albedo = texture.shade(albedo, points, np.take(self._material, idx))
+        radiance = albedo * irradiance[:, None]
         radiance[~hit] = (*lighting.sky_rgb, lighting.sky_nir)
         image = self._expose(radiance.reshape(h, w, 4), sensor, rng)
         return Rendering(
@@ -356,13 +379,14 @@ class Renderer:
         lighting: Lighting = Lighting(),
         sensor: SensorModel | None = SensorModel(),
         rng: np.random.Generator | None = None,
+        texture: SurfaceShader | None = None,
     ) -> tuple[Rendering, Rendering]:
         """A rectified stereo pair: the right camera sits ``baseline_m`` along the left's +x."""
         if not baseline_m > 0:
             raise ConfigError(f"baseline_m: expected > 0 m, got {baseline_m}")
         right = world_from_left @ SE3(np.eye(3), np.array([baseline_m, 0.0, 0.0]))
-        return (self.render(camera, world_from_left, lighting, sensor, rng),
-                self.render(camera, right, lighting, sensor, rng))
+        return (self.render(camera, world_from_left, lighting, sensor, rng, texture),
+                self.render(camera, right, lighting, sensor, rng, texture))
 
     @staticmethod
     def _flash(flash: float, normals: NDArray[np.float32], d_world: NDArray[np.float32],
@@ -375,7 +399,19 @@ class Renderer:
 
     def _expose(self, linear: NDArray[np.float32], sensor: SensorModel | None,
                 rng: np.random.Generator | None) -> NDArray[np.uint8]:
-        """Linear radiance ``(H, W, C)`` -> 8-bit image: exposure, display gamma, blur, noise."""
+        """Linear radiance ``(H, W, C)`` -> 8-bit image: white balance, vignetting, exposure,
+        display gamma, blur, noise, JPEG (each skipped at its identity value)."""
+        if sensor is not None and sensor.white_balance != (1.0, 1.0, 1.0):
+            linear = linear * np.asarray([*sensor.white_balance, 1.0][: linear.shape[-1]], np.float32)
+        if sensor is not None and sensor.vignetting > 0:
+            linear = linear * _vignette(linear.shape[0], linear.shape[1], sensor.vignetting)[..., None]
+        image = self._expose_gamma_noise(linear, sensor, rng)
+        if sensor is not None and sensor.jpeg_quality > 0:
+            image = _jpeg_round_trip(image, sensor.jpeg_quality)
+        return image
+
+    def _expose_gamma_noise(self, linear: NDArray[np.float32], sensor: SensorModel | None,
+                            rng: np.random.Generator | None) -> NDArray[np.uint8]:
         gain = 1.0 if sensor is None else sensor.exposure
         # Radiance is never negative; above 1 it saturates in the final conversion.
         img = cv2.pow(linear, 1.0 / DISPLAY_GAMMA)
@@ -406,3 +442,30 @@ class Renderer:
             self._noise_bank = bank_rng.standard_normal(max(4 * n, NOISE_BANK_MIN), np.float32)
         start = int(rng.integers(0, self._noise_bank.size - n + 1))
         return self._noise_bank[start: start + n].reshape(shape)
+
+
+def _vignette(height: int, width: int, strength: float) -> NDArray[np.float32]:
+    """``(H, W)`` gain ``1 - strength * r^2``, r the distance from the image centre over the
+    half diagonal."""
+    v, u = np.mgrid[0:height, 0:width].astype(np.float32)
+    r2 = ((u - (width - 1) / 2) ** 2 + (v - (height - 1) / 2) ** 2) / (((width - 1) / 2) ** 2
+                                                                      + ((height - 1) / 2) ** 2)
+    return (1.0 - np.float32(strength) * r2).astype(np.float32)
+
+
+def _jpeg_round_trip(image: NDArray[np.uint8], quality: int) -> NDArray[np.uint8]:
+    """The RGB channels of an ``(H, W, 3 | 4)`` image JPEG-encoded and decoded (NIR untouched)."""
+    bgr = np.ascontiguousarray(image[..., 2::-1])
+    ok, data = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, quality])
+    if not ok:
+        raise ConfigError(f"sensor jpeg_quality {quality}: OpenCV could not encode the image")
+    out = image.copy()
+    out[..., :3] = cv2.imdecode(data, cv2.IMREAD_COLOR)[..., ::-1]
+    return out
+
+
+class SurfaceShader(Protocol):
+    """What :meth:`Renderer.render` needs of a texture (:class:`agrivision.sim.appearance.SurfaceTexture`)."""
+
+    def shade(self, albedo: NDArray[np.float32], points: NDArray[np.float32],
+              material: NDArray[np.uint8]) -> NDArray[np.float32]: ...
