@@ -523,6 +523,11 @@ class TrainConfig(StageConfig):
                                                " (our choice)")
     seed: int = Field(0, description="seed for init, shuffling and augmentation")
     pretrained: bool = Field(False, description="ImageNet backbone weights (needs a download)")
+    augmentation: Literal["basic", "strong"] = Field(
+        "basic", description="training augmentation (our choice): basic = colour jitter (+-0.2) and "
+                             "horizontal flips; strong (sim-to-real) = flips, scale-crop (zoom "
+                             "1-1.35), rotation (+-4 deg), colour jitter (+-0.35), white balance, "
+                             "gamma, small hue shift, blur, noise, JPEG re-encoding, soft shadows")
     class_names: tuple[str, ...] | None = Field(
         None, description="name of each class id (length num_classes); None: the crop-row classes "
                           "(background, crop, lane)")

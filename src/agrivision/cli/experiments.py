@@ -150,6 +150,36 @@ def experiment_stalknet(
     _echo_lines(run(out, quick=quick, seed=seed, detector_model=detector), quiet)
 
 
+@experiment_app.command("sim-to-real")
+def experiment_sim_to_real(
+    out: OutOption, quick: QuickOption = False, seed: SeedOption = 0,
+    data: Annotated[Path | None, typer.Option(
+        "--data", help="Folder holding autolabel_strawberry, crdld and maize_rows_roi (default: "
+                       "../shared/datasets or $AGRIVISION_DATASETS).")] = None,
+    epochs: EpochsOption = None,
+    checkpoint: Annotated[Path | None, typer.Option(
+        help="Score this CNN (best.pt of an earlier sim-to-real run, or model.onnx) instead of "
+             "training one.")] = None,
+    finetune_epochs: Annotated[int, typer.Option(
+        help="Also fine-tune the CNN for this many epochs on one real auto-labelled frame (the authors' "
+             "straight.png; as `agrivision train --init`) and score it on slalom.png.")] = 0,
+    crdld_images: Annotated[int | None, typer.Option(
+        help="Score only the first N CRDLD photos (default: all; 30 with --quick).")] = None,
+    quiet: QuietOption = False,
+) -> None:
+    """Bakken et al. 2021's row CNN trained on randomised simulated drives' automatic labels only,
+    scored on real photos: the authors' strawberry frames (fwIoU), CRDLD's sugar beet (central
+    row; de Silva et al. 2023) and maize (followed row in the near box; Yang et al. 2023)."""
+    from agrivision.demo import default_datasets_root
+    from agrivision.experiments.sim_to_real import run
+
+    root = data if data is not None else default_datasets_root()
+    if not root.is_dir():
+        raise ConfigError(f"{root}: datasets folder not found (use --data)")
+    _echo_lines(run(out, root, quick=quick, seed=seed, epochs=epochs, checkpoint=checkpoint,
+                    finetune_epochs=finetune_epochs, crdld_images=crdld_images), quiet)
+
+
 #: Experiments on real public data: name -> (module, dataset folder, what the folder holds, help).
 REAL_DATA_EXPERIMENTS = {
     "crbd": ("crbd", "crbd", "CRBD/Images, CRBD/GT data",

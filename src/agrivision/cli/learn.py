@@ -32,6 +32,15 @@ def train(
     optimizer: Annotated[str | None, typer.Option(help="adadelta (Bakken et al. 2021, default) or "
                                                 "adam.")] = None,
     seed: Annotated[int | None, typer.Option(help="Random seed (default 0).")] = None,
+    augmentation: Annotated[str | None, typer.Option(
+        help="basic (default: colour jitter, horizontal flips) or strong (sim-to-real: adds "
+             "scale-crop, small rotations, white balance, gamma, hue, blur, noise, JPEG, shadows)."
+    )] = None,
+    init: Annotated[Path | None, typer.Option(
+        "--init", metavar="CKPT",
+        help="Start from this checkpoint's weights (fine-tuning, e.g. a model trained on simulated "
+             "labels, on a few real auto-labelled frames); same model, classes and output size. "
+             "Not with --resume.")] = None,
     resume: Annotated[bool, typer.Option(help="Continue from OUT/last.pt (refused when there is none).")]
     = False,
     overwrite: Annotated[bool, typer.Option(help="Replace what an earlier agrivision run wrote in OUT "
@@ -42,7 +51,8 @@ def train(
     Adadelta, 20 % validation split, early stopping on the lowest validation loss).
 
     Masks that cannot be used (corrupt, wrong size, unknown class ids) are skipped and listed.
-    The resolved training config is written to OUT/train_config.yaml.
+    The resolved training config is written to OUT/train_config.yaml (with init_checkpoint when
+    --init is given).
 
     Example: agrivision train --images runs/imgs --masks runs/labels/masks --model tiny-unet -o runs/cnn
     """
@@ -51,13 +61,25 @@ def train(
     from agrivision.errors import ConfigError
     from agrivision.io.runs import MANIFEST_NAME, RunWriter
     from agrivision.learn.data import SegmentationDataset, split_train_val
-    from agrivision.learn.train import BEST_CHECKPOINT, HISTORY_FILE, LAST_CHECKPOINT, check_train_config
+    from agrivision.learn.train import (
+        BEST_CHECKPOINT,
+        HISTORY_FILE,
+        LAST_CHECKPOINT,
+        check_train_config,
+        read_init_checkpoint,
+    )
     from agrivision.learn.train import train as run_training
 
     options = {"model": model, "epochs": epochs, "input_size": input_size,
-               "output_size": output_size, "optimizer": optimizer, "seed": seed}
+               "output_size": output_size, "optimizer": optimizer, "seed": seed,
+               "augmentation": augmentation}
     given = {k: v for k, v in options.items() if v is not None}
+    if init is not None and resume:
+        raise ConfigError(f"--init {init} and --resume cannot be combined: --resume continues "
+                          f"{out / LAST_CHECKPOINT}, --init starts a new run from other weights")
     cfg = load_config(config, {"train": given} if given else None).train
+    if init is not None:
+        read_init_checkpoint(cfg, init)  # refused before the folder is touched
     if resume and not (out / LAST_CHECKPOINT).is_file():
         raise ConfigError(f"{out}: --resume: no {LAST_CHECKPOINT} to resume from")
     # A run folder of an earlier version has last.pt but no manifest: resumed like one that has.
@@ -65,7 +87,8 @@ def train(
     writer = RunWriter(out, command="train", overwrite=overwrite or (resume and not has_manifest),
                        resume=resume and has_manifest)
     dataset = SegmentationDataset(images, masks, size=cfg.input_size, mask_size=cfg.output_size,
-                                  augment=True, seed=cfg.seed, num_classes=cfg.num_classes)
+                                  augment=True, augmentation=cfg.augmentation, seed=cfg.seed,
+                                  num_classes=cfg.num_classes)
     for name in dataset.skipped:
         typer.echo(f"skipped {name}: no mask", err=True)
     for _, reason in dataset.drop_invalid():
@@ -76,19 +99,27 @@ def train(
     check_train_config(cfg)  # before the folder is touched
     with writer:
         if not resume:  # a resume keeps the config it started with (checked against last.pt)
-            writer.write_config(cfg, name="train_config.yaml")
+            writer.write_config(_resolved(cfg, init), name="train_config.yaml")
         # Listed before they exist, so an interrupted run's checkpoints belong to the run.
         for produced in (LAST_CHECKPOINT, BEST_CHECKPOINT, HISTORY_FILE):
             writer.path(produced)  # refuses a foreign file of that name
             writer.record(produced)
-        result = _train_with_progress(cfg, train_ds, val_ds, out, resume, run_training, quiet)
-        writer.write_config(cfg, name="train_config.yaml")
+        result = _train_with_progress(cfg, train_ds, val_ds, out, resume, init, run_training, quiet)
+        writer.write_config(_resolved(cfg, result.init_checkpoint), name="train_config.yaml")
     stop = "stopped early, " if result.stopped_early else ""
     say(quiet, f"{stop}best epoch {result.best_epoch} -> {result.best_path}")
 
 
+def _resolved(cfg: Any, init: Path | str | None) -> Any:
+    """The config written to train_config.yaml: the train config, plus ``init_checkpoint``
+    (the path) for a fine-tuning run."""
+    if init is None:
+        return cfg
+    return {**cfg.model_dump(mode="json"), "init_checkpoint": str(init)}
+
+
 def _train_with_progress(cfg: Any, train_ds: Any, val_ds: Any, out: Path, resume: bool,
-                         run_training: Any, quiet: bool) -> Any:
+                         init: Path | None, run_training: Any, quiet: bool) -> Any:
     """Run the training with a progress bar over the epochs and one line per epoch (neither
     with ``quiet``)."""
     with progress_bar(f"training {cfg.model}", quiet, total=cfg.epochs) as ticker:
@@ -98,7 +129,7 @@ def _train_with_progress(cfg: Any, train_ds: Any, val_ds: Any, out: Path, resume
                         f"{r['val_loss']:.4f}, val mIoU {r['val_miou']:.3f} (best epoch {r['best_epoch']})")
             ticker.set(int(r["epoch"]), cfg.epochs)
 
-        result = run_training(cfg, train_ds, val_ds, out, resume=resume, progress=report)
+        result = run_training(cfg, train_ds, val_ds, out, resume=resume, init=init, progress=report)
     return result
 
 

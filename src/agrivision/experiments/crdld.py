@@ -120,25 +120,109 @@ def central_row_error(detected: Line2D, truth: Line2D, spacing_px: NDArray[np.fl
                            mean_error_spacings=float(np.mean(distance / spacing_px)))
 
 
-def detect_central_row(rgb: NDArray[np.uint8]) -> Line2D | None:
-    """The detected row nearest the image centre at the bottom row (None: no rows found)."""
+def detect_central_row(rgb: NDArray[np.uint8], v_from: float | None = None) -> Line2D | None:
+    """The detected row nearest the image centre at the bottom row (None: no rows found) of an
+    ``(H, W, 3)`` uint8 photo: the straight least-squares line through its columns at the image
+    rows from ``v_from`` (default ``LABEL_SEPARATE_BELOW * H``) to the bottom row."""
     model = fit_curved_rows_rgb(rgb, max_width_px=DETECTION_WIDTH_PX, refine=REFINE_ROWS)
     if model is None:
         return None
     h, w = rgb.shape[:2]
     # The labels are straight lines fitted below LABEL_SEPARATE_BELOW: compare like with like.
-    return model.line(model.central_index(h, w), v_from=LABEL_SEPARATE_BELOW * h, v_to=h - 1.0)
+    top = LABEL_SEPARATE_BELOW * h if v_from is None else float(v_from)
+    return model.line(model.central_index(h, w), v_from=top, v_to=h - 1.0)
 
 
-def _overlay(rgb: NDArray[np.uint8], truth: list[Line2D], detected: Line2D | None) -> NDArray[np.uint8]:
+#: Colours (RGB) of :func:`draw_rows`: labelled lines yellow, the detected central row magenta.
+LABEL_COLOUR = (255, 255, 0)
+DETECTED_COLOUR = (255, 0, 255)
+LINE_THICKNESS_PX = 2
+
+
+def draw_rows(rgb: NDArray[np.uint8], truth: list[Line2D], detected: Line2D | None) -> NDArray[np.uint8]:
+    """A copy of the ``(H, W, 3)`` photo with the labelled lines (yellow) and the detected
+    central row (magenta) drawn from ``LABEL_SEPARATE_BELOW * H`` to the bottom row."""
     out = np.ascontiguousarray(rgb.copy())
     h = rgb.shape[0]
     top = int(LABEL_SEPARATE_BELOW * h)
-    drawn = [(line, (255, 255, 0)) for line in truth] + ([(detected, (255, 0, 255))] if detected else [])
+    drawn = [(line, LABEL_COLOUR) for line in truth] + ([(detected, DETECTED_COLOUR)] if detected else [])
     for line, colour in drawn:
         ends = [(round(float(line.x_at(v))), v) for v in (top, h - 1)]
-        cv2.line(out, ends[0], ends[1], colour, 2)
+        cv2.line(out, ends[0], ends[1], colour, LINE_THICKNESS_PX)
     return out
+
+
+def read_pair(image_path: Path, label_path: Path) -> tuple[NDArray[np.uint8], list[Line2D]]:
+    """The ``(H, W, 3)`` uint8 photo and its labelled row lines (:func:`label_lines`).
+
+    Raises:
+        AgrivisionError: an unreadable photo or label, or a pair that cannot be scored (label of
+            another size, no labelled line); the message is the reason :func:`run` lists the
+            image under ``skipped`` with.
+    """
+    rgb, label = read_image(image_path), read_image(label_path)
+    h, w = rgb.shape[:2]
+    if rgb.ndim != 3:
+        raise DataFormatError("not an RGB photo")
+    if label.shape[:2] != (h, w):
+        raise DataFormatError(f"label {label.shape[1]}x{label.shape[0]}, image {w}x{h}")
+    truth = label_lines(label)
+    if not truth:
+        raise DataFormatError("no labelled line")
+    return rgb, truth
+
+
+def score_central_row(detected: Line2D | None, truth: list[Line2D], height: int,
+                      width: int) -> dict[str, float | bool]:
+    """One image's scores of a detected central row (None: nothing detected) against the
+    labelled ``truth`` lines of an ``height x width`` image: ``detected``, ``spacing_px`` (the
+    labelled row spacing at the bottom row), with a detection ``offset_px``, ``angle_deg`` and
+    ``mean_error_spacings`` (:func:`central_row_error` over the image rows below
+    :data:`LABEL_SEPARATE_BELOW`), and ``right_row`` (mean error below
+    :data:`RIGHT_ROW_TOLERANCE`)."""
+    central = central_line(truth, height, width)
+    v = np.arange(int(LABEL_SEPARATE_BELOW * height), height, dtype=np.float64)
+    spacing = row_spacing_px(truth, central, v)
+    scores: dict[str, float | bool] = {"detected": detected is not None, "spacing_px": float(spacing[-1])}
+    if detected is not None:
+        err = central_row_error(detected, central, spacing, v)
+        scores.update(offset_px=err.offset_px, angle_deg=err.angle_deg,
+                      mean_error_spacings=err.mean_error_spacings)
+    # No detection, or no neighbouring labelled line to measure the spacing (NaN): not found.
+    scores["right_row"] = bool(scores.get("mean_error_spacings", np.nan) < RIGHT_ROW_TOLERANCE)
+    return scores
+
+
+def summarise_central_rows(per_image: dict[str, dict[str, float | bool]]) -> dict[str, float | int]:
+    """Summary of :func:`score_central_row` scores (stem -> scores, at least one): ``n_images``,
+    ``n_without_detection``, ``right_row_fraction`` (over all images), medians and means of
+    ``|offset_px|`` and ``|angle_deg|`` (over the detections; NaN without any) and
+    ``spacing_px_median``."""
+    found = [m for m in per_image.values() if m["detected"]]
+    offsets = [abs(float(m["offset_px"])) for m in found]
+    angles = [abs(float(m["angle_deg"])) for m in found]
+    spacings = [float(m["spacing_px"]) for m in per_image.values() if np.isfinite(float(m["spacing_px"]))]
+    return {
+        "n_images": len(per_image),
+        "n_without_detection": len(per_image) - len(found),
+        "right_row_fraction": sum(bool(m["right_row"]) for m in per_image.values()) / len(per_image),
+        "offset_px_median": _median(offsets),
+        "offset_px_mean": _mean(offsets),
+        "angle_deg_median": _median(angles),
+        "angle_deg_mean": _mean(angles),
+        "spacing_px_median": _median(spacings),
+    }
+
+
+def worst_images(per_image: dict[str, dict[str, float | bool]], n: int = WORST_SHOWN) -> list[str]:
+    """The ``n`` stems with the largest ``mean_error_spacings``, worst first (no detection or no
+    measurable error counts as worst)."""
+
+    def badness(stem: str) -> float:
+        error = float(per_image[stem].get("mean_error_spacings", np.nan))
+        return error if np.isfinite(error) else float("inf")  # NaN would make the sort undefined
+
+    return sorted(per_image, key=badness, reverse=True)[:n]
 
 
 def run(data_dir: str | Path, out: str | Path, limit: int | None = None) -> Iterator[str]:
@@ -155,60 +239,20 @@ def run(data_dir: str | Path, out: str | Path, limit: int | None = None) -> Iter
     shown: dict[str, tuple[NDArray[np.uint8], list[Line2D], Line2D | None]] = {}
     for image_path, label_path in items:
         try:  # the batch rule: an unreadable photo or label is skipped and listed
-            rgb, label = read_image(image_path), read_image(label_path)
+            rgb, truth = read_pair(image_path, label_path)
         except AgrivisionError as problem:
             skipped[image_path.name] = " ".join(str(problem).split())
             continue
         h, w = rgb.shape[:2]
-        if rgb.ndim != 3:
-            skipped[image_path.name] = "not an RGB photo"
-            continue
-        if label.shape[:2] != (h, w):
-            skipped[image_path.name] = f"label {label.shape[1]}x{label.shape[0]}, image {w}x{h}"
-            continue
-        truth = label_lines(label)
-        if not truth:
-            skipped[image_path.name] = "no labelled line"
-            continue
-        central = central_line(truth, h, w)
-        v = np.arange(int(LABEL_SEPARATE_BELOW * h), h, dtype=np.float64)
-        spacing = row_spacing_px(truth, central, v)
         detected = detect_central_row(rgb)
-        scores: dict[str, float | bool] = {"detected": detected is not None, "spacing_px": float(spacing[-1])}
-        if detected is not None:
-            err = central_row_error(detected, central, spacing, v)
-            scores.update(offset_px=err.offset_px, angle_deg=err.angle_deg,
-                          mean_error_spacings=err.mean_error_spacings)
-        # No detection, or no neighbouring labelled line to measure the spacing (NaN): not found.
-        scores["right_row"] = bool(scores.get("mean_error_spacings", np.nan) < RIGHT_ROW_TOLERANCE)
-        per_image[image_path.stem] = scores
+        per_image[image_path.stem] = score_central_row(detected, truth, h, w)
         shown[image_path.stem] = (rgb, truth, detected)
     if not per_image:
         raise AgrivisionError(f"{data_dir}: no CRDLD image could be scored ({len(skipped)} skipped)")
-    found = [m for m in per_image.values() if m["detected"]]
-    offsets = [abs(float(m["offset_px"])) for m in found]
-    angles = [abs(float(m["angle_deg"])) for m in found]
-    spacings = [float(m["spacing_px"]) for m in per_image.values() if np.isfinite(float(m["spacing_px"]))]
-    metrics: dict[str, object] = {
-        "n_images": len(per_image),
-        "n_without_detection": len(per_image) - len(found),
-        "right_row_fraction": sum(bool(m["right_row"]) for m in per_image.values()) / len(per_image),
-        "offset_px_median": _median(offsets),
-        "offset_px_mean": _mean(offsets),
-        "angle_deg_median": _median(angles),
-        "angle_deg_mean": _mean(angles),
-        "spacing_px_median": _median(spacings),
-        "per_image": per_image,
-        "skipped": skipped,
-    }
-
-    def badness(stem: str) -> float:
-        m = per_image[stem]
-        error = float(m.get("mean_error_spacings", np.nan))
-        return error if np.isfinite(error) else float("inf")  # NaN would make the sort undefined
-
-    for stem in sorted(shown, key=badness, reverse=True)[:WORST_SHOWN]:
-        write_image(out / f"worst_{stem}.png", _overlay(*shown[stem]))
+    metrics: dict[str, object] = {**summarise_central_rows(per_image), "per_image": per_image,
+                                  "skipped": skipped}
+    for stem in worst_images(per_image):
+        write_image(out / f"worst_{stem}.png", draw_rows(*shown[stem]))
     write_results(out, metrics, AgrivisionConfig(), experiment="crdld")
     for name, why in skipped.items():
         yield f"skipped {name}: {why}"

@@ -11,11 +11,21 @@ to the model input size with Pillow's bilinear filter, scaled to ``[0, 1]`` and 
 the ImageNet mean / std, giving ``(3, H_in, W_in)`` float32. Masks are resized with nearest
 neighbour to the model output size.
 
-Augmentation (training only, deterministic given ``seed``, epoch and index): colour jitter
-(brightness, contrast, saturation factors uniform in ``1 +- COLOUR_JITTER``) and a horizontal
-flip with probability 0.5 applied to image and mask together. A horizontal flip mirrors the
-scene left-right, which keeps the meaning of the crop / lane classes (rows stay rows, lanes stay
-lanes); vertical flips would put the sky on the ground and are not used.
+Augmentation (training only, deterministic given ``seed``, epoch and index), at one of
+:data:`AUGMENTATIONS` (:func:`augment_pair`):
+
+* ``"basic"``: colour jitter (brightness, contrast, saturation factors uniform in
+  ``1 +- COLOUR_JITTER``) and a horizontal flip with probability 0.5 applied to image and mask
+  together. A horizontal flip mirrors the scene left-right, which keeps the meaning of the crop /
+  lane classes (rows stay rows, lanes stay lanes); vertical flips would put the sky on the ground
+  and are not used.
+* ``"strong"`` (training on simulated images that must work on real photos): the flip, then a
+  random scale-crop and a small rotation applied to image and mask together
+  (:func:`random_scale_crop`, :func:`random_rotation`; the mask by nearest neighbour, pixels
+  rotated in from outside the image labelled 0, which the loss ignores), then the photometric
+  changes of a camera in the order light reaches it: a soft shadow ramp, blur, sensor noise,
+  stronger colour jitter, white balance, gamma, a small hue rotation and JPEG re-encoding
+  (:func:`photometric_strong`). The strengths are the ``STRONG_*`` constants below.
 """
 
 from __future__ import annotations
@@ -25,6 +35,7 @@ import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
 from numpy.typing import NDArray
@@ -32,7 +43,7 @@ from PIL import Image
 from torch.utils.data import Dataset, Subset
 
 from agrivision.classes import CROP_ROW_CLASSES
-from agrivision.errors import DataFormatError
+from agrivision.errors import ConfigError, DataFormatError
 from agrivision.io.labelme import read_labelme_mask
 from agrivision.io.masks import read_image, read_mask_png
 
@@ -49,6 +60,39 @@ IMAGENET_STD: tuple[float, float, float] = (0.229, 0.224, 0.225)
 COLOUR_JITTER = 0.2
 #: Probability of a horizontal flip during augmentation.
 FLIP_PROBABILITY = 0.5
+#: Augmentation levels of :class:`SegmentationDataset` (see the module docstring).
+AUGMENTATIONS: tuple[str, ...] = ("basic", "strong")
+
+# Strengths of the "strong" augmentation (sim-to-real): wide enough that a network trained on
+# rendered frames meets real cameras' framing, exposure, colour, optics and compression inside
+# its training distribution; the hue rotation stays small so that green plants and yellow straw
+# (or soil) keep apart.
+#: Largest zoom of the random scale-crop; the zoom is uniform in ``[1, max]``.
+STRONG_MAX_ZOOM = 1.35
+#: Largest rotation about the image centre (degrees); uniform in ``+-`` this.
+STRONG_MAX_ROTATION_DEG = 4.0
+#: Brightness / contrast / saturation factors in ``[1 - j, 1 + j]``.
+STRONG_COLOUR_JITTER = 0.35
+#: Per-channel (white balance) gains, uniform in ``[low, high]``.
+STRONG_CHANNEL_GAIN = (0.85, 1.15)
+#: Gamma ``x -> x ** gamma`` on values in ``[0, 1]``, uniform in ``[low, high]``.
+STRONG_GAMMA = (0.7, 1.4)
+#: Largest hue rotation, as a fraction of the hue circle (0.03: +-10.8 deg).
+STRONG_MAX_HUE_SHIFT = 0.03
+#: Probability of a Gaussian blur, and its sigma range (px).
+STRONG_BLUR_PROBABILITY = 0.3
+STRONG_BLUR_SIGMA = (0.3, 1.5)
+#: Largest sigma of the additive Gaussian noise (grey levels); uniform in ``[0, max]``.
+STRONG_MAX_NOISE_SIGMA = 8.0
+#: Probability of a JPEG re-encoding, and its quality range (inclusive).
+STRONG_JPEG_PROBABILITY = 0.5
+STRONG_JPEG_QUALITY = (25, 90)
+#: Probability of a soft shadow (a linear brightness ramp across the image), and the range of
+#: the darkest end's factor (the brightest end keeps factor 1).
+STRONG_SHADOW_PROBABILITY = 0.3
+STRONG_SHADOW_FACTOR = (0.6, 1.0)
+#: Class of mask pixels that a rotation brings in from outside the image (ignored by the loss).
+FILL_CLASS = 0
 _UINT8_MAX = 255.0
 #: Luma weights (ITU-R BT.601) for contrast / saturation jitter.
 _LUMA = np.array([0.299, 0.587, 0.114], dtype=np.float32)
@@ -124,6 +168,210 @@ def colour_jitter(image: UInt8Array, rng: np.random.Generator,
     return np.clip(np.rint(x), 0, _UINT8_MAX).astype(np.uint8)
 
 
+def _to_uint8(x: NDArray[np.floating]) -> UInt8Array:
+    return np.clip(np.rint(x), 0, _UINT8_MAX).astype(np.uint8)
+
+
+def random_scale_crop(image: UInt8Array, mask: UInt8Array, rng: np.random.Generator,
+                      max_zoom: float = STRONG_MAX_ZOOM) -> tuple[UInt8Array, UInt8Array]:
+    """Zoom into a random window of image and mask alike, back to their own sizes.
+
+    The zoom ``z`` is uniform in ``[1, max_zoom]``; the window covers ``1 / z`` of the height and
+    width at a uniform random position. It is given in fractions of the frame, so an image and
+    a mask of different sizes (model input vs output) stay aligned.
+
+    Args:
+        image: ``(H, W, 3)`` uint8 RGB (resampled bilinearly).
+        mask: ``(h, w)`` uint8 classes (resampled by nearest neighbour).
+        rng: the item's generator (three draws).
+        max_zoom: largest zoom, ``>= 1``.
+
+    Returns:
+        ``(H, W, 3)`` image and ``(h, w)`` mask.
+    """
+    zoom = rng.uniform(1.0, max_zoom)
+    frac = 1.0 / zoom
+    top, left = rng.uniform(0.0, 1.0 - frac, size=2)
+
+    def crop(arr: UInt8Array, resample: Image.Resampling) -> UInt8Array:
+        h, w = arr.shape[:2]
+        box = (left * w, top * h, (left + frac) * w, (top + frac) * h)
+        return np.asarray(Image.fromarray(arr).resize((w, h), resample, box=box))
+
+    return crop(image, Image.Resampling.BILINEAR), crop(mask, Image.Resampling.NEAREST)
+
+
+def random_rotation(image: UInt8Array, mask: UInt8Array, rng: np.random.Generator,
+                    max_deg: float = STRONG_MAX_ROTATION_DEG) -> tuple[UInt8Array, UInt8Array]:
+    """Rotate image and mask alike about the frame centre by an angle uniform in ``+-max_deg``.
+
+    The image is resampled bilinearly with its border reflected; the mask by nearest neighbour
+    with pixels from outside the frame set to :data:`FILL_CLASS`. A mask of another size than
+    the image gets the same rotation in the image's pixel geometry (scaled to the mask grid).
+
+    Args:
+        image: ``(H, W, 3)`` uint8 RGB.
+        mask: ``(h, w)`` uint8 classes.
+        rng: the item's generator (one draw).
+        max_deg: largest angle (degrees).
+
+    Returns:
+        ``(H, W, 3)`` image and ``(h, w)`` mask.
+    """
+    angle = rng.uniform(-max_deg, max_deg)
+    big_h, big_w = image.shape[:2]
+    small_h, small_w = mask.shape[:2]
+    rot = np.vstack([cv2.getRotationMatrix2D(((big_w - 1) / 2.0, (big_h - 1) / 2.0), angle, 1.0),
+                     [0.0, 0.0, 1.0]])
+    # Image pixel centres -> mask pixel centres (cv2's pixel i lies at coordinate i).
+    sx, sy = small_w / big_w, small_h / big_h
+    to_mask = np.array([[sx, 0.0, 0.5 * sx - 0.5], [0.0, sy, 0.5 * sy - 0.5], [0.0, 0.0, 1.0]])
+    rot_mask = to_mask @ rot @ np.linalg.inv(to_mask)
+    out_image = cv2.warpAffine(image, rot[:2], (big_w, big_h), flags=cv2.INTER_LINEAR,
+                               borderMode=cv2.BORDER_REFLECT)
+    out_mask = cv2.warpAffine(mask, rot_mask[:2], (small_w, small_h), flags=cv2.INTER_NEAREST,
+                              borderMode=cv2.BORDER_CONSTANT, borderValue=FILL_CLASS)
+    return np.asarray(out_image, np.uint8), np.asarray(out_mask, np.uint8)
+
+
+def channel_gains(image: UInt8Array, rng: np.random.Generator,
+                  gains: tuple[float, float] = STRONG_CHANNEL_GAIN) -> UInt8Array:
+    """White-balance change: each RGB channel of ``(H, W, 3)`` uint8 scaled by its own gain."""
+    g = rng.uniform(gains[0], gains[1], size=3).astype(np.float32)
+    return _to_uint8(image.astype(np.float32) * g)
+
+
+def random_gamma(image: UInt8Array, rng: np.random.Generator,
+                 gamma: tuple[float, float] = STRONG_GAMMA) -> UInt8Array:
+    """``255 * (x / 255) ** g`` of a ``(H, W, 3)`` uint8 image, ``g`` uniform in ``gamma``."""
+    g = rng.uniform(gamma[0], gamma[1])
+    lut = _to_uint8(_UINT8_MAX * (np.arange(256, dtype=np.float64) / _UINT8_MAX) ** g)
+    return lut[image]
+
+
+def hue_rotation(image: UInt8Array, rng: np.random.Generator,
+                 max_shift: float = STRONG_MAX_HUE_SHIFT) -> UInt8Array:
+    """Rotate the hue of a ``(H, W, 3)`` uint8 RGB image by up to ``max_shift`` of the circle.
+
+    A rotation of the RGB cube about its grey axis (greys stay grey, luma nearly kept), by an
+    angle uniform in ``+-2 pi max_shift``.
+    """
+    theta = 2.0 * np.pi * rng.uniform(-max_shift, max_shift)
+    cos, sin = np.cos(theta), np.sin(theta)
+    third, root = 1.0 / 3.0, np.sqrt(1.0 / 3.0)
+    # Rodrigues' rotation about the unit axis (1, 1, 1) / sqrt(3).
+    a = cos + third * (1.0 - cos)
+    b = third * (1.0 - cos) - root * sin
+    c = third * (1.0 - cos) + root * sin
+    matrix = np.array([[a, b, c], [c, a, b], [b, c, a]], dtype=np.float32)
+    return _to_uint8(image.astype(np.float32) @ matrix.T)
+
+
+def random_blur(image: UInt8Array, rng: np.random.Generator,
+                probability: float = STRONG_BLUR_PROBABILITY,
+                sigma: tuple[float, float] = STRONG_BLUR_SIGMA) -> UInt8Array:
+    """Gaussian blur of a ``(H, W, 3)`` uint8 image with ``probability`` (sigma in px)."""
+    if rng.random() >= probability:
+        return image
+    s = rng.uniform(sigma[0], sigma[1])
+    return np.asarray(cv2.GaussianBlur(image, (0, 0), sigmaX=s, sigmaY=s,
+                                       borderType=cv2.BORDER_REFLECT), np.uint8)
+
+
+def gaussian_noise(image: UInt8Array, rng: np.random.Generator,
+                   max_sigma: float = STRONG_MAX_NOISE_SIGMA) -> UInt8Array:
+    """Additive Gaussian noise on a ``(H, W, 3)`` uint8 image, sigma uniform in
+    ``[0, max_sigma]`` grey levels."""
+    s = rng.uniform(0.0, max_sigma)
+    noise = rng.standard_normal(image.shape, dtype=np.float32) * np.float32(s)
+    return _to_uint8(image.astype(np.float32) + noise)
+
+
+def jpeg_reencode(image: UInt8Array, rng: np.random.Generator,
+                  probability: float = STRONG_JPEG_PROBABILITY,
+                  quality: tuple[int, int] = STRONG_JPEG_QUALITY) -> UInt8Array:
+    """With ``probability``, a ``(H, W, 3)`` uint8 RGB image through JPEG at a quality uniform
+    in ``quality`` (inclusive; OpenCV's encoder, 4:2:0 chroma as most cameras write)."""
+    if rng.random() >= probability:
+        return image
+    q = int(rng.integers(quality[0], quality[1] + 1))
+    ok, data = cv2.imencode(".jpg", np.ascontiguousarray(image[..., ::-1]),
+                            [cv2.IMWRITE_JPEG_QUALITY, q])
+    decoded = cv2.imdecode(data, cv2.IMREAD_COLOR) if ok else None
+    if decoded is None:  # pragma: no cover - OpenCV encodes and decodes any uint8 BGR image
+        return image
+    return np.ascontiguousarray(decoded[..., ::-1], dtype=np.uint8)
+
+
+def random_shadow(image: UInt8Array, rng: np.random.Generator,
+                  probability: float = STRONG_SHADOW_PROBABILITY,
+                  factor: tuple[float, float] = STRONG_SHADOW_FACTOR) -> UInt8Array:
+    """With ``probability``, a soft shadow: brightness times a linear ramp across the image.
+
+    The ramp runs along a uniform random direction from a factor uniform in ``factor`` at the
+    frame's one extreme to 1 at the opposite one.
+    """
+    if rng.random() >= probability:
+        return image
+    direction = rng.uniform(0.0, 2.0 * np.pi)
+    darkest = rng.uniform(factor[0], factor[1])
+    h, w = image.shape[:2]
+    xx = np.arange(w, dtype=np.float32)[None, :] * np.float32(np.cos(direction))
+    yy = np.arange(h, dtype=np.float32)[:, None] * np.float32(np.sin(direction))
+    t = xx + yy  # (h, w)
+    span = float(t.max() - t.min())
+    t = (t - t.min()) / span if span > 0 else np.zeros_like(t)
+    ramp = np.float32(darkest) + (np.float32(1.0) - np.float32(darkest)) * t
+    return _to_uint8(image.astype(np.float32) * ramp[..., None])
+
+
+def photometric_strong(image: UInt8Array, rng: np.random.Generator) -> UInt8Array:
+    """The photometric part of the "strong" augmentation of a ``(H, W, 3)`` uint8 RGB image:
+    shadow, blur, noise, colour jitter (:data:`STRONG_COLOUR_JITTER`), white balance, gamma, hue,
+    JPEG, in that order."""
+    image = random_shadow(image, rng)
+    image = random_blur(image, rng)
+    image = gaussian_noise(image, rng)
+    image = colour_jitter(image, rng, STRONG_COLOUR_JITTER)
+    image = channel_gains(image, rng)
+    image = random_gamma(image, rng)
+    image = hue_rotation(image, rng)
+    return jpeg_reencode(image, rng)
+
+
+def augment_pair(image: UInt8Array, mask: UInt8Array, rng: np.random.Generator,
+                 level: str = "basic") -> tuple[UInt8Array, UInt8Array]:
+    """Augment a training item at ``level`` (one of :data:`AUGMENTATIONS`).
+
+    Args:
+        image: ``(H, W, 3)`` uint8 RGB.
+        mask: ``(h, w)`` uint8 classes (geometric changes follow the image).
+        rng: the item's generator (:class:`SegmentationDataset` seeds it with
+            ``(seed, epoch, index)``).
+        level: ``"basic"`` (colour jitter, flip) or ``"strong"`` (see the module docstring).
+
+    Returns:
+        ``(H, W, 3)`` image and ``(h, w)`` mask (possibly views of the inputs).
+
+    Raises:
+        ConfigError: an unknown level.
+    """
+    if level == "basic":
+        image = colour_jitter(image, rng)
+        if rng.random() < FLIP_PROBABILITY:
+            image, mask = image[:, ::-1], mask[:, ::-1]
+        return image, mask
+    if level != "strong":
+        raise ConfigError(f"augmentation: unknown level {level!r}; choose one of "
+                          f"{', '.join(AUGMENTATIONS)}")
+    if rng.random() < FLIP_PROBABILITY:
+        image, mask = image[:, ::-1], mask[:, ::-1]
+    image, mask = np.ascontiguousarray(image), np.ascontiguousarray(mask)
+    image, mask = random_scale_crop(image, mask, rng)
+    image, mask = random_rotation(image, mask, rng)
+    return photometric_strong(image, rng), mask
+
+
 class SegmentationDataset(Dataset):
     """Image + mask folders as ``(image (3, H_in, W_in) float32, mask (H_out, W_out) int64)``.
 
@@ -133,7 +381,9 @@ class SegmentationDataset(Dataset):
             ``<stem>.json`` Labelme).
         size: model input ``(H_in, W_in)``.
         mask_size: model output ``(H_out, W_out)``; default ``size``.
-        augment: apply colour jitter and horizontal flips.
+        augment: augment the items (at ``augmentation``).
+        augmentation: ``"basic"`` (colour jitter, horizontal flips) or ``"strong"`` (adds
+            scale-crop, rotation and camera-like photometric changes; :func:`augment_pair`).
         seed: augmentation seed; item ``i`` of epoch ``e`` (see :meth:`set_epoch`) always gets
             the same augmentation.
         num_classes: valid class ids are ``0 .. num_classes - 1``.
@@ -147,12 +397,17 @@ class SegmentationDataset(Dataset):
 
     Raises:
         DataFormatError: a folder is missing, or no image has a mask (the folders do not match).
+        ConfigError: an unknown ``augmentation``.
     """
 
     def __init__(self, images_dir: str | os.PathLike[str], masks_dir: str | os.PathLike[str],
                  size: Sequence[int], mask_size: Sequence[int] | None = None,
                  augment: bool = False, seed: int = 0, num_classes: int = len(CLASS_NAMES),
-                 label_to_class: Mapping[str, int] | None = None, cache: bool = False) -> None:
+                 label_to_class: Mapping[str, int] | None = None, cache: bool = False,
+                 augmentation: str = "basic") -> None:
+        if augmentation not in AUGMENTATIONS:
+            raise ConfigError(f"augmentation: unknown level {augmentation!r}; choose one of "
+                              f"{', '.join(AUGMENTATIONS)}")
         self.images_dir = Path(images_dir)
         self.masks_dir = Path(masks_dir)
         for name, folder in (("images", self.images_dir), ("masks", self.masks_dir)):
@@ -161,6 +416,7 @@ class SegmentationDataset(Dataset):
         self.size = _check_size("size", size)
         self.mask_size = self.size if mask_size is None else _check_size("mask_size", mask_size)
         self.augment = augment
+        self.augmentation = augmentation
         self.seed = int(seed)
         self.num_classes = int(num_classes)
         self.label_to_class = dict(DEFAULT_LABELME_CLASSES if label_to_class is None
@@ -263,9 +519,7 @@ class SegmentationDataset(Dataset):
         image, mask = self.load(index)
         if self.augment:
             rng = np.random.default_rng([self.seed, self.epoch, index])
-            image = colour_jitter(image, rng)
-            if rng.random() < FLIP_PROBABILITY:
-                image, mask = image[:, ::-1], mask[:, ::-1]
+            image, mask = augment_pair(image, mask, rng, self.augmentation)
         return (torch.from_numpy(normalize(image)),
                 torch.from_numpy(np.ascontiguousarray(mask).astype(np.int64)))
 

@@ -14,9 +14,15 @@ from ``last.pt`` therefore repeats the uninterrupted run on the same machine.
 Checkpoints (``torch.save`` of a dict, written atomically): ``model_state``,
 ``optimizer_state``, ``epoch`` (completed epochs, 1-based), ``best_epoch``, ``best_val_loss``,
 ``epochs_since_best``, ``history``, ``config`` (the :class:`TrainConfig` as a dict: model name,
-sizes, ...) and ``class_names``. ``last.pt`` is written after every epoch, ``best.pt`` whenever
-the validation loss improves; ``history.csv`` (one row per completed epoch) beside them lets a
-long run be watched with any CSV reader.
+sizes, ...), ``class_names`` and ``init_checkpoint`` (the checkpoint a fine-tuning run started
+from, or None). ``last.pt`` is written after every epoch, ``best.pt`` whenever the validation
+loss improves; ``history.csv`` (one row per completed epoch) beside them lets a long run be
+watched with any CSV reader.
+
+Fine-tuning (``train(..., init=CKPT)``): the model starts from the weights of another run's
+checkpoint of the same network, class count and output size (e.g. trained on simulated labels,
+then tuned on a few real automatically labelled frames); the optimizer starts fresh and the
+epochs count from 0.
 """
 
 from __future__ import annotations
@@ -52,10 +58,14 @@ HISTORY_FILE = "history.csv"
 HISTORY_COLUMNS: tuple[str, ...] = ("epoch", "train_loss", "val_loss", "val_miou", "seconds")
 #: Checkpoint format version, stored in every checkpoint.
 CHECKPOINT_VERSION = 1
+#: Config keys a fine-tuning checkpoint (``init``) must share with the config: they fix the
+#: shapes of the weights.
+INIT_KEYS: tuple[str, ...] = ("model", "num_classes", "output_size")
 
 ProgressCallback = Callable[[dict[str, Any]], None]
 
-__all__ = ["TrainConfig", "TrainResult", "evaluate", "load_checkpoint", "predict", "train"]
+__all__ = ["TrainConfig", "TrainResult", "evaluate", "load_checkpoint", "predict",
+           "read_init_checkpoint", "train"]
 
 
 @dataclass
@@ -69,6 +79,7 @@ class TrainResult:
             ``val_miou``, ``seconds``.
         stopped_early: training stopped on patience before ``epochs``.
         best_path, last_path: the checkpoint files.
+        init_checkpoint: the checkpoint the weights started from (fine-tuning), or None.
     """
 
     best_epoch: int
@@ -77,6 +88,7 @@ class TrainResult:
     stopped_early: bool = False
     best_path: Path | None = None
     last_path: Path | None = None
+    init_checkpoint: str | None = None
 
 
 def _loss_fn() -> nn.CrossEntropyLoss:
@@ -91,9 +103,10 @@ def _make_optimizer(config: TrainConfig, model: nn.Module) -> torch.optim.Optimi
                                 weight_decay=config.weight_decay)
 
 
-def _model_for(config: TrainConfig) -> nn.Module:
+def _model_for(config: TrainConfig, pretrained: bool | None = None) -> nn.Module:
     return build_model(config.model, num_classes=config.num_classes,
-                       pretrained=config.pretrained, output_size=config.output_size)
+                       pretrained=config.pretrained if pretrained is None else pretrained,
+                       output_size=config.output_size)
 
 
 def check_train_config(config: TrainConfig) -> None:
@@ -196,6 +209,48 @@ def _config_from(source: Path, raw: dict[str, Any]) -> TrainConfig:
         raise DataFormatError(f"{source}: checkpoint config is incompatible: {err}") from err
 
 
+def _same(a: Any, b: Any) -> bool:
+    """Config values equal, a stored list and a tuple alike."""
+    return tuple(np.atleast_1d(a)) == tuple(np.atleast_1d(b))
+
+
+def read_init_checkpoint(config: TrainConfig,
+                         path: str | os.PathLike[str]) -> dict[str, torch.Tensor]:
+    """The weights of a checkpoint to fine-tune from, checked against ``config``.
+
+    Args:
+        config: the training config; its ``model``, ``num_classes`` and ``output_size``
+            (:data:`INIT_KEYS`) must be the checkpoint's.
+        path: a ``best.pt`` / ``last.pt`` written by :func:`train`.
+
+    Returns:
+        The checkpoint's ``model_state``.
+
+    Raises:
+        DataFormatError: missing / unreadable file, or not an agrivision checkpoint.
+        ConfigError: the checkpoint differs from the config in an :data:`INIT_KEYS` key (one
+            line naming the path and both values).
+    """
+    source = Path(path)
+    ckpt = _read_checkpoint(source)
+    old = ckpt["config"]
+    if not isinstance(old, dict) or not isinstance(ckpt["model_state"], dict):
+        raise DataFormatError(f"{source}: not an agrivision checkpoint (config / model_state "
+                              "are not mappings)")
+    diff = [k for k in INIT_KEYS if not _same(old.get(k), getattr(config, k))]
+    if diff:
+        raise ConfigError(f"{source}: cannot start from this checkpoint, it differs in "
+                          f"{', '.join(diff)} (" + ", ".join(
+                              f"{k}={_plain(old.get(k))!r} in the checkpoint vs "
+                              f"{_plain(getattr(config, k))!r} in the config" for k in diff) + ")")
+    return dict(ckpt["model_state"])
+
+
+def _plain(value: Any) -> Any:
+    """A stored list shown like the config's tuple."""
+    return tuple(value) if isinstance(value, list) else value
+
+
 def _history_csv(history: list[dict[str, float]]) -> str:
     lines = [",".join(HISTORY_COLUMNS)]
     lines += [",".join(f"{r[c]:g}" for c in HISTORY_COLUMNS) for r in history]
@@ -204,7 +259,7 @@ def _history_csv(history: list[dict[str, float]]) -> str:
 
 def train(config: TrainConfig, train_ds: Dataset, val_ds: Dataset,
           out_dir: str | os.PathLike[str], progress: ProgressCallback | None = None,
-          resume: bool = False) -> TrainResult:
+          resume: bool = False, init: str | os.PathLike[str] | None = None) -> TrainResult:
     """Train a segmentation model with early stopping on the validation loss.
 
     Args:
@@ -217,24 +272,40 @@ def train(config: TrainConfig, train_ds: Dataset, val_ds: Dataset,
             ``best_epoch`` and ``epochs``).
         resume: continue from ``out_dir/last.pt`` (its model, optimizer, history and
             early-stopping state); starts fresh when it does not exist.
+        init: start from this checkpoint's weights (fine-tuning; :func:`read_init_checkpoint`):
+            the optimizer starts fresh, epochs count from 0, ImageNet weights are not fetched.
+            Its path is stored in the new checkpoints (``init_checkpoint``).
 
     Returns:
         :class:`TrainResult`.
 
     Raises:
-        ConfigError: empty datasets, or ``last.pt`` written for another model / size / class
-            count.
-        DataFormatError: items whose sizes differ from the config.
+        ConfigError: empty datasets, ``last.pt`` written for another model / size / class
+            count, ``init`` together with ``resume``, or an ``init`` checkpoint of another
+            model / class count / output size.
+        DataFormatError: items whose sizes differ from the config; an unreadable ``init``
+            file, or weights that do not fit the model.
     """
+    if init is not None and resume:
+        raise ConfigError(f"train: init {init} and resume cannot be combined (resume continues "
+                          "its own last.pt; init starts a new run from another run's weights)")
     n_train, n_val = len(train_ds), len(val_ds)  # type: ignore[arg-type]
     if n_train == 0 or n_val == 0:
         raise ConfigError(f"train: need at least one training and one validation item, got "
                           f"{n_train} and {n_val}")
+    init_state = read_init_checkpoint(config, init) if init is not None else None
+    init_checkpoint = str(init) if init is not None else None
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     last_path, best_path = out / LAST_CHECKPOINT, out / BEST_CHECKPOINT
     torch.manual_seed(config.seed)
-    model = _model_for(config)
+    model = _model_for(config, pretrained=False if init_state is not None else None)
+    if init_state is not None:
+        try:
+            model.load_state_dict(init_state)
+        except (RuntimeError, KeyError) as err:
+            raise DataFormatError(f"{init}: weights do not fit model {config.model!r}: "
+                                  f"{str(err).splitlines()[0]}") from err
     check_model_sizes(config, model)
     optimizer = _make_optimizer(config, model)
     history: list[dict[str, float]] = []
@@ -257,6 +328,7 @@ def train(config: TrainConfig, train_ds: Dataset, val_ds: Dataset,
         best_epoch = int(ckpt.get("best_epoch", 0))
         best_val = float(ckpt.get("best_val_loss", math.inf))
         since_best = int(ckpt.get("epochs_since_best", 0))
+        init_checkpoint = ckpt.get("init_checkpoint")  # a resumed fine-tuning run stays one
     loss_fn = _loss_fn()
     stopped = since_best >= config.patience
     for epoch in range(start, config.epochs):
@@ -298,7 +370,8 @@ def train(config: TrainConfig, train_ds: Dataset, val_ds: Dataset,
                    "best_epoch": best_epoch, "best_val_loss": best_val,
                    "epochs_since_best": since_best, "history": history,
                    "config": config.model_dump(mode="python"),
-                   "class_names": list(config.class_names or CLASS_NAMES[:config.num_classes])}
+                   "class_names": list(config.class_names or CLASS_NAMES[:config.num_classes]),
+                   "init_checkpoint": init_checkpoint}
         if improved:
             _save(best_path, payload)
         _save(last_path, payload)
@@ -308,7 +381,8 @@ def train(config: TrainConfig, train_ds: Dataset, val_ds: Dataset,
     return TrainResult(best_epoch=best_epoch, best_val_loss=best_val, history=history,
                        stopped_early=stopped and len(history) < config.epochs,
                        best_path=best_path if best_path.is_file() else None,
-                       last_path=last_path if last_path.is_file() else None)
+                       last_path=last_path if last_path.is_file() else None,
+                       init_checkpoint=init_checkpoint)
 
 
 def load_checkpoint(path: str | os.PathLike[str]) -> tuple[nn.Module, dict[str, Any]]:

@@ -340,6 +340,67 @@ def midline_pixels(blob: NDArray[np.bool_], min_run_px: int = 2, skip_border_row
     return np.stack([(left + right) / 2.0, v.astype(np.float64)], axis=1)
 
 
+def active_row_runs(mask: NDArray[np.uint8], config: GuidanceConfig
+                    ) -> tuple[IntArray, IntArray, IntArray, str]:
+    """Steps 1-2 of the module docstring on a checked ``(H, W)`` class mask: the active crop
+    row (:func:`select_active_row`) and its runs (``config.active_row``: :func:`row_runs` of
+    the component or :func:`tracked_runs`).
+
+    Returns:
+        ``(N,)`` image rows ``v``, leftmost and rightmost columns, and ``"ok"``; empty arrays
+        and the reason when there is no active row or no usable run.
+    """
+    empty = np.empty(0, dtype=np.intp)
+    blob, reason = select_active_row(mask, config)
+    if blob is None:
+        return empty, empty, empty, reason
+    if config.active_row == "tracked":
+        v, left, right = tracked_runs(mask == config.crop_class, blob, config.track_max_widening,
+                                      config.min_run_px, config.skip_border_rows)
+    else:
+        v, left, right = row_runs(blob, config.min_run_px, config.skip_border_rows, config.min_row_fill)
+    if v.size == 0:
+        return empty, empty, empty, "no usable midline rows in the active crop blob"
+    return v, left, right, "ok"
+
+
+def active_row_image_line(mask: NDArray[np.uint8], config: GuidanceConfig, v_from: float = 0.0,
+                          min_points: int | None = None) -> Line2D | None:
+    """The active crop row of a class mask as a straight image line, for cameras without a
+    calibration (ours; CRDLD, the maize ROI photos).
+
+    Steps 1-2 of the module docstring (:func:`active_row_runs`), then the total-least-squares
+    line (:func:`~agrivision.geometry.lines.fit_line_lstsq`) through the run midpoints
+    ``((u_left + u_right) / 2, v)`` of the image rows ``v >= v_from``.
+
+    Args:
+        mask: ``(H, W)`` uint8 class mask (0 background, 1 crop, 2 lane).
+        config: which row and runs (crop class, window, ``active_row``, run filters).
+        v_from: topmost image row (px) of the fit.
+        min_points: fewer midline pixels give no line (default ``config.min_points``).
+
+    Returns:
+        The line in ``(u, v)`` pixels, or None (no active row, too few midline pixels).
+
+    Raises:
+        DataFormatError: wrong dtype, shape or class values.
+    """
+    shape = np.shape(mask)
+    if len(shape) != 2:
+        raise DataFormatError(f"mask: expected an (H, W) class mask, got shape {shape}")
+    check_mask(mask, shape[0], shape[1], config.num_classes)
+    v, left, right, _ = active_row_runs(mask, config)
+    keep = v >= v_from
+    needed = config.min_points if min_points is None else min_points
+    if int(keep.sum()) < max(2, needed):
+        return None
+    pixels = np.stack([(left[keep] + right[keep]) / 2.0, v[keep].astype(np.float64)], axis=1)
+    try:
+        return fit_line_lstsq(pixels)
+    except GeometryError:
+        return None
+
+
 def fit_row_line(points: FloatArray, config: GuidanceConfig) -> tuple[Line2D, float, float]:
     """Fit the row line to ``(N, 2)`` ground points with ``config.fit_method``.
 
@@ -481,16 +542,9 @@ def _estimate(mask: NDArray[np.uint8], height: int, width: int, config: Guidance
               project: _Projector) -> GuidanceEstimate:
     """Steps 1-4 of the module docstring with a given ground projection of the midline."""
     check_mask(mask, height, width, config.num_classes)
-    blob, reason = select_active_row(mask, config)
-    if blob is None:
-        return GuidanceEstimate.failed(reason)
-    if config.active_row == "tracked":
-        v, left, right = tracked_runs(mask == config.crop_class, blob, config.track_max_widening,
-                                      config.min_run_px, config.skip_border_rows)
-    else:
-        v, left, right = row_runs(blob, config.min_run_px, config.skip_border_rows, config.min_row_fill)
+    v, left, right, reason = active_row_runs(mask, config)
     if v.size == 0:
-        return GuidanceEstimate.failed("no usable midline rows in the active crop blob")
+        return GuidanceEstimate.failed(reason)
     points = project(v, left, right)
     if len(points) == 0:
         return GuidanceEstimate.failed(
