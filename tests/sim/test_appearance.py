@@ -193,3 +193,17 @@ def test_bad_appearance_input():
                          "/nonexistent/x", SMALL)
     with pytest.raises(ValueError, match="leaf_fold"):
         FieldSpec(leaf_fold=2.0)
+
+
+def test_maize_residue_covers_rows_and_lanes():
+    spec = get_preset("maize").field
+    assert spec.straw_on_rows
+    field = build_field(spec, seed=1)
+    out = Renderer(field.scene).render(CAM, _pose(field), sensor=None)
+    straw = out.material == MATERIALS["straw"]
+    # Residue lies on the crop rows' ground too, not only in the lanes (no-till maize).
+    assert (straw & (out.class_id == 1)).sum() > 20 and (straw & (out.class_id == 2)).sum() > 200
+    plain = build_field(spec.model_copy(update={"straw_on_rows": False}), seed=1)
+    rows_only = Renderer(plain.scene).render(CAM, _pose(plain), sensor=None)
+    # Without it, straw (ground and stalks, each classed by where it lies) is lane only.
+    assert not np.any((rows_only.material == MATERIALS["straw"]) & (rows_only.class_id == 1))

@@ -165,6 +165,9 @@ def experiment_sim_to_real(
              "straight.png; as `agrivision train --init`) and score it on slalom.png.")] = 0,
     crdld_images: Annotated[int | None, typer.Option(
         help="Score only the first N CRDLD photos (default: all; 30 with --quick).")] = None,
+    plain: Annotated[bool, typer.Option(
+        help="Ablation: train on drives with the presets' fixed appearance, plants and camera and basic "
+             "augmentation (the recipe before domain randomisation).")] = False,
     quiet: QuietOption = False,
 ) -> None:
     """Bakken et al. 2021's row CNN trained on randomised simulated drives' automatic labels only,
@@ -177,7 +180,7 @@ def experiment_sim_to_real(
     if not root.is_dir():
         raise ConfigError(f"{root}: datasets folder not found (use --data)")
     _echo_lines(run(out, root, quick=quick, seed=seed, epochs=epochs, checkpoint=checkpoint,
-                    finetune_epochs=finetune_epochs, crdld_images=crdld_images), quiet)
+                    finetune_epochs=finetune_epochs, crdld_images=crdld_images, plain=plain), quiet)
 
 
 #: Experiments on real public data: name -> (module, dataset folder, what the folder holds, help).

@@ -70,7 +70,8 @@ class CropDrives:
 #: Fig. 2; beet and maize from just emerged to large.
 CROPS: tuple[CropDrives, ...] = (
     CropDrives("strawberry-slalom", 0.60, 3, 2,
-               {"plant_size_m": (0.45, 0.85), "leaves_per_plant": (60, 120), "autumn_share": (0.0, 0.45),
+               {"plant_size_m": (0.45, 0.85), "leaves_per_plant": (60, 120), "autumn_share": (0.0, 0.5),
+                "autumn_colour_spread": (0.0, 1.0),
                 "leaf_fold": (0.0, 0.5), "leaf_droop": (0.0, 0.4), "plant_height_m": (0.15, 0.3)}),
     CropDrives("sugar-beet", 0.20, 5, 4,
                {"plant_size_m": (0.15, 0.5), "leaves_per_plant": (6, 14), "leaf_fold": (0.1, 0.6),
@@ -90,6 +91,8 @@ CAMERA_HEIGHT_M = (0.6, 1.6)
 CAMERA_TILT_DEG = (15.0, 40.0)
 CAMERA_HFOV_DEG = (45.0, 80.0)
 CAMERA_VFOV_DEG = (35.0, 60.0)
+#: The plain ablation's camera: the autolabel RealSense (55.1 x 42.8 deg), the Thorvald mount.
+PLAIN_CAMERA_FOV_DEG = (55.1, 42.8)
 #: Where along the row a drive starts (m from the row's start in the driving direction).
 DRIVE_START_M = (2.0, 15.0)
 
@@ -102,6 +105,9 @@ class Setup:
     frames_per_drive: int
     render_size: tuple[int, int]  # (W, H) of the simulated camera
     train: TrainConfig
+    #: False: the ablation of today's simulator (the preset's appearance, plants and the
+    #: Thorvald camera) with basic augmentation.
+    randomise: bool = True
 
 
 QUICK = Setup(drives_per_crop=3, frames_per_drive=8, render_size=(160, 120),
@@ -109,9 +115,9 @@ QUICK = Setup(drives_per_crop=3, frames_per_drive=8, render_size=(160, 120),
                                 epochs=12, batch_size=8, patience=4, augmentation="strong",
                                 optimizer="adam"))
 #: The full run renders at 320x240 (downsampled to the input: edges anti-aliased as a real
-#: camera's) and trains at 160x120, which a 2-core CPU trains in ~30 s per epoch.
+#: camera's) and trains at 240x180, which a 2-core CPU trains in about 45 s per epoch.
 FULL = Setup(drives_per_crop=12, frames_per_drive=10, render_size=(320, 240),
-             train=TrainConfig(model="lraspp-mobilenetv3", input_size=(120, 160), output_size=(120, 160),
+             train=TrainConfig(model="lraspp-mobilenetv3", input_size=(180, 240), output_size=(180, 240),
                                epochs=40, batch_size=8, patience=8, augmentation="strong",
                                optimizer="adam"))
 
@@ -153,6 +159,8 @@ def simulate_training_set(out: Path, setup: Setup, seed: int) -> Iterator[str]:
             overrides, mount, fov = _draw_drive(crop, rng)
             name = f"{crop.preset}_{k:02d}"
             (cameras / name).mkdir(parents=True, exist_ok=True)
+            if not setup.randomise:  # the same draws, so the drives' seeds match the randomised run's
+                overrides, mount, fov = {}, MountConfig(), PLAIN_CAMERA_FOV_DEG
             calibration = _camera_file(cameras / name, setup.render_size, fov)
             config = AgrivisionConfig(
                 camera=CameraConfig(width_px=setup.render_size[0], height_px=setup.render_size[1],
@@ -163,7 +171,7 @@ def simulate_training_set(out: Path, setup: Setup, seed: int) -> Iterator[str]:
             spec = EpisodeSpec(preset=crop.preset, frames=setup.frames_per_drive,
                                seed=int(rng.integers(2**31)), direction=int(rng.choice([-1, 1])),
                                start_x_m=float(rng.uniform(*DRIVE_START_M)),
-                               randomise_appearance=True, field_overrides=overrides)
+                               randomise_appearance=setup.randomise, field_overrides=overrides)
             folder = simulate(out, name, spec, config)
             labels = LabelRunner(config, read_rowmap(folder / layout.ROWMAP_FILE)).label(folder)
             for label in labels:
@@ -171,7 +179,8 @@ def simulate_training_set(out: Path, setup: Setup, seed: int) -> Iterator[str]:
                 write_image(data / "images" / f"{stem}.png", label.image)
                 write_mask_png(data / "auto_labels" / f"{stem}.png", label.mask)
                 kept += 1
-        yield f"{crop.preset}: {setup.drives_per_crop} randomised drives, {kept} auto-labelled frames"
+        kind = "randomised" if setup.randomise else "plain"
+        yield f"{crop.preset}: {setup.drives_per_crop} {kind} drives, {kept} auto-labelled frames"
 
 
 def segmenter(checkpoint: str | Path) -> real_rows.Segment:
@@ -260,7 +269,7 @@ def finetune_on_straight(checkpoint: Path, datasets: Path, out: Path, epochs: in
 def run(out: str | Path, datasets: str | Path, quick: bool = False, seed: int = 0,
         drives_per_crop: int | None = None, frames_per_drive: int | None = None,
         epochs: int | None = None, checkpoint: str | Path | None = None,
-        finetune_epochs: int = 0, crdld_images: int | None = None) -> Iterator[str]:
+        finetune_epochs: int = 0, crdld_images: int | None = None, plain: bool = False) -> Iterator[str]:
     """Train on randomised simulated drives' automatic labels and score on real photos; yields
     progress lines; writes metrics.json, the model and the overlays into ``out``.
 
@@ -274,6 +283,8 @@ def run(out: str | Path, datasets: str | Path, quick: bool = False, seed: int = 
         finetune_epochs: also fine-tune the model on ``straight.png`` for this many epochs
             (:func:`finetune_on_straight`) and score it on ``slalom.png`` (``strawberry_finetuned``).
         crdld_images: score the first this many CRDLD photos (default: all; quick: 30).
+        plain: the ablation: drives with the presets' fixed appearance, plants and camera, basic
+            augmentation (the recipe before domain randomisation); same drives and seeds otherwise.
     """
     out = check_output(Path(out))
     datasets = Path(datasets)
@@ -289,9 +300,10 @@ def run(out: str | Path, datasets: str | Path, quick: bool = False, seed: int = 
         raise ConfigError(f"crdld_images: expected >= 1, got {crdld_images}")
     crdld_limit = crdld_images if crdld_images is not None else QUICK_CRDLD_IMAGES if quick else None
     base = QUICK if quick else FULL
-    train_cfg = base.train.model_copy(update={"seed": seed, "epochs": epochs or base.train.epochs})
+    train_cfg = base.train.model_copy(update={"seed": seed, "epochs": epochs or base.train.epochs,
+                                              **({"augmentation": "basic"} if plain else {})})
     setup = Setup(drives_per_crop or base.drives_per_crop, frames_per_drive or base.frames_per_drive,
-                  base.render_size, train_cfg)
+                  base.render_size, train_cfg, randomise=not plain)
     metrics: dict[str, Any] = {}
     if checkpoint is None:
         yield from simulate_training_set(out, setup, seed)
@@ -311,8 +323,10 @@ def run(out: str | Path, datasets: str | Path, quick: bool = False, seed: int = 
         metrics["strawberry_finetuned"] = {"fw_iou": tuned_scores["fw_iou"], "epochs": finetune_epochs,
                                            "frames": 1, "checkpoint": str(tuned)}
     metrics["checkpoint"] = str(checkpoint)
+    metrics["recipe"] = "plain" if plain else "randomised"
     metrics["skipped_datasets"] = skipped
     config_used = load_checkpoint(checkpoint)[1]["config"] if Path(checkpoint).suffix == ".pt" else train_cfg
+    metrics["model"] = config_used.model
     write_results(out, metrics, AgrivisionConfig(train=config_used), experiment="sim_to_real")
     for line in skipped:
         yield f"skipped {line}"

@@ -58,6 +58,19 @@ experiments:
       - {key: auto_labels.fw_iou, what: "test fwIoU, trained on automatic labels with GNSS", paper: 0.88, goal: {op: ">=", target: 0.93}}
       - {key: without_gnss_labels.fw_iou, what: "test fwIoU, trained on labels without GNSS", paper: 0.53}
       - {key: training_labels.fw_iou, what: "fwIoU of the automatic training labels themselves", paper: 0.79}
+  sim_to_real:
+    paper: bakken2021
+    title: "Sim-to-real: the row CNN trained on randomised simulated automatic labels, on real photos"
+    command: agrivision experiment sim-to-real --out DIR
+    rows:
+      - {key: strawberry.fw_iou, what: "fwIoU on the authors' slalom.png vs its automatic label", goal: {op: ">=", target: 0.85}}
+      - {key: strawberry.baseline.fw_iou, what: "the same, Excess Green + Otsu (no network)"}
+      - {key: strawberry_finetuned.fw_iou, what: "the same after fine-tuning on straight.png (--finetune-epochs)"}
+      - {key: crdld.right_row_fraction, what: "CRDLD: share of photos with the central row found", unit: "%", scale: 100, goal: {op: ">=", target: 90}}
+      - {key: crdld.angle_deg_median, what: "CRDLD: median angle error of the central row", unit: deg, goal: {op: "<=", target: 2}}
+      - {key: crdld.baseline.right_row_fraction, what: "CRDLD: the image-space detector (baseline)", unit: "%", scale: 100}
+      - {key: maize.inside_fraction, what: "maize: followed row inside the near box", unit: "%", scale: 100, goal: {op: ">=", target: 90}}
+      - {key: maize.baseline.inside_fraction, what: "maize: the image-space detector (baseline)", unit: "%", scale: 100}
   guidance_predicted:
     paper: bakken2021
     title: "Table III: heading and lateral offset from the CNN's masks"

@@ -55,6 +55,8 @@ BED_SOIL_RGB, BED_SOIL_NIR = (0.24, 0.18, 0.13), 0.20
 STRAW_RGB, STRAW_NIR = (0.62, 0.52, 0.32), 0.40
 LEAF_RGB, LEAF_NIR = (0.07, 0.22, 0.05), 0.62
 AUTUMN_RGB, AUTUMN_NIR = (0.38, 0.08, 0.04), 0.45
+#: Other autumn colours of strawberry leaves: withered brown and orange.
+AUTUMN_BROWN_RGB, AUTUMN_ORANGE_RGB = (0.20, 0.10, 0.04), (0.45, 0.22, 0.05)
 DEAD_RGB, DEAD_NIR = (0.30, 0.24, 0.14), 0.28
 WEED_RGB, WEED_NIR = (0.12, 0.30, 0.06), 0.58
 
@@ -87,8 +89,13 @@ class FieldSpec(BaseModel):
     gap_probability: float = pydantic.Field(0.0, ge=0.0, lt=1.0, description="share of plants missing")
     missing_rows: tuple[int, ...] = ()
     autumn_share: float = pydantic.Field(0.0, ge=0.0, le=1.0, description="share of red autumn leaves")
+    autumn_colour_spread: float = pydantic.Field(0.0, ge=0.0, le=1.0, description="autumn leaves blended "
+                                                 "up to this share towards brown or orange (0 = all red)")
     lane_cover: LaneCover = "soil"
     lane_cover_density_per_m2: float = pydantic.Field(150.0, ge=0.0)
+    straw_on_rows: bool = pydantic.Field(False, description="with lane_cover straw, the ground of the crop "
+                                         "rows is straw too (crop residue over the whole field, as in "
+                                         "no-till maize)")
     weed_density_per_m2: float = pydantic.Field(0.0, ge=0.0, description="low weeds near the ground")
     dead_plant_density_per_m2: float = pydantic.Field(0.0, ge=0.0, description="dead plants lying flat")
 
@@ -240,16 +247,16 @@ def _ground(layout: RowLayout, terrain: Terrain, spec: FieldSpec) -> Scene:
     nir = np.where(in_bed & raised, BED_SOIL_NIR, SOIL_NIR)
     # Per-triangle brightness texture so soil is not flat-coloured (seeded by position).
     tex = 0.85 + 0.3 * _hash01(triangles[:, 0])
+    straw = np.zeros(len(cls), bool)
     if spec.lane_cover == "straw":
-        lane = cls == CLASS_LANE
-        rgb = np.where(lane[:, None], STRAW_RGB, rgb)
-        nir = np.where(lane, STRAW_NIR, nir)
+        straw = (cls == CLASS_LANE) | ((cls == CLASS_CROP) & spec.straw_on_rows)
+        rgb = np.where(straw[:, None], STRAW_RGB, rgb)
+        nir = np.where(straw, STRAW_NIR, nir)
     n = len(triangles)
     return Scene(
         vertices=vertices.astype(np.float32), triangles=triangles.astype(np.int32),
         class_id=cls, instance_id=np.zeros(n, np.int32), strip=strip,
-        material=np.where((cls == CLASS_LANE) & (spec.lane_cover == "straw"), MATERIALS["straw"],
-                          MATERIALS["soil"]).astype(np.uint8),
+        material=np.where(straw, MATERIALS["straw"], MATERIALS["soil"]).astype(np.uint8),
         albedo_rgb=(rgb * tex[:, None]).astype(np.float32), albedo_nir=(nir * tex).astype(np.float32),
     )
 
@@ -427,6 +434,12 @@ def _plants(layout: RowLayout, terrain: Terrain, spec: FieldSpec, rng: np.random
     autumn = rng.uniform(size=n) < spec.autumn_share
     shade = rng.uniform(0.75, 1.25, n)
     rgb = np.where(autumn[:, None], AUTUMN_RGB, LEAF_RGB) * shade[:, None]
+    if spec.autumn_colour_spread > 0:
+        # By a hash of the leaf index, not the generator: every other draw stays as it was.
+        leaf = np.arange(n)
+        mix = (spec.autumn_colour_spread * _hash01(leaf))[:, None]
+        target = np.where(_hash01(leaf + 7919)[:, None] < 0.5, AUTUMN_BROWN_RGB, AUTUMN_ORANGE_RGB)
+        rgb = np.where(autumn[:, None], (1 - mix) * rgb + mix * target * shade[:, None], rgb)
     nir = np.where(autumn, AUTUMN_NIR, LEAF_NIR) * rng.uniform(0.9, 1.1, n)
     strip = 2 * rows[leaf_plant]
     cls = np.full(n, CLASS_CROP)
@@ -453,7 +466,8 @@ def _lane_points(layout: RowLayout, terrain: Terrain, spec: FieldSpec, rng: np.r
 def _lane_cover(layout: RowLayout, terrain: Terrain, spec: FieldSpec,
                 rng: np.random.Generator) -> Scene:
     """Straw stalks or green offshoots (runners) lying on the lanes."""
-    pts = _lane_points(layout, terrain, spec, rng, spec.lane_cover_density_per_m2, lanes_only=True)
+    pts = _lane_points(layout, terrain, spec, rng, spec.lane_cover_density_per_m2,
+                       lanes_only=not (spec.straw_on_rows and spec.lane_cover == "straw"))
     n = len(pts)
     yaw = rng.uniform(0, 2 * np.pi, n)
     straw = spec.lane_cover == "straw"

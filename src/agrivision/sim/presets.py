@@ -33,7 +33,7 @@ _SUGAR_BEET = dict(crop="sugarbeet", rows=9, lane_spacing_m=0.50, crop_width_m=0
                    gap_probability=0.05, weed_density_per_m2=2.0, leaf_fold=0.3, leaf_droop=0.25)
 _MAIZE = dict(crop="maize", rows=11, lane_spacing_m=0.60, crop_width_m=0.16, bed_height_m=0.0,
               plant_spacing_m=0.25, plant_size_m=0.40, plant_height_m=0.30, leaves_per_plant=6,
-              gap_probability=0.05, lane_cover="straw", lane_cover_density_per_m2=250.0,
+              gap_probability=0.05, lane_cover="straw", straw_on_rows=True, lane_cover_density_per_m2=250.0,
               leaf_fold=0.3, leaf_droop=0.45)
 #: Seed 4 rows are flat (no raised beds), narrower and closer than strawberry beds.
 _SEED4 = dict(rows=7, lane_spacing_m=0.50, crop_width_m=0.16, bed_height_m=0.0,
