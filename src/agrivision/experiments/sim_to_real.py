@@ -20,7 +20,7 @@ line; (c) Yang et al. 2023's maize photos: the followed row inside the labelled 
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Generator, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -222,9 +222,9 @@ def score_real(segment: real_rows.Segment, datasets: Path, out: Path, crdld_limi
     return metrics, skipped
 
 
-def train_on_auto_labels(out: Path, setup: Setup, seed: int) -> Iterator[str]:
-    """Train the CNN on ``out/data``'s auto-labelled frames into ``out/model``; yields progress
-    lines, then the training summary dict as the last item."""
+def train_on_auto_labels(out: Path, setup: Setup, seed: int) -> Generator[str, None, dict[str, Any]]:
+    """Train the CNN on ``out/data``'s auto-labelled frames into ``out/model``; yields a progress
+    line, returns the training summary (frames, best epoch, validation loss / mIoU, checkpoint)."""
     torch.manual_seed(seed)
     cfg = setup.train
     dataset = SegmentationDataset(out / "data" / "images", out / "data" / "auto_labels",
@@ -238,9 +238,9 @@ def train_on_auto_labels(out: Path, setup: Setup, seed: int) -> Iterator[str]:
     best_record = result.history[result.best_epoch - 1] if result.best_epoch else {}
     yield (f"trained {cfg.model} on {len(dataset)} auto-labelled frames (best epoch {result.best_epoch}, "
            f"validation mIoU {best_record.get('val_miou', float('nan')):.3f})")
-    yield {"frames": len(dataset), "best_epoch": result.best_epoch, "best_val_loss": result.best_val_loss,
-           "val_miou": best_record.get("val_miou", float("nan")), "epochs_run": len(result.history),
-           "checkpoint": str(best)}
+    return {"frames": len(dataset), "best_epoch": result.best_epoch, "best_val_loss": result.best_val_loss,
+            "val_miou": best_record.get("val_miou", float("nan")), "epochs_run": len(result.history),
+            "checkpoint": str(best)}
 
 
 def finetune_on_straight(checkpoint: Path, datasets: Path, out: Path, epochs: int, seed: int) -> Path:
@@ -307,13 +307,8 @@ def run(out: str | Path, datasets: str | Path, quick: bool = False, seed: int = 
     metrics: dict[str, Any] = {}
     if checkpoint is None:
         yield from simulate_training_set(out, setup, seed)
-        for item in train_on_auto_labels(out, setup, seed):
-            if isinstance(item, dict):
-                metrics["training"] = item
-                checkpoint = Path(item["checkpoint"])
-            else:
-                yield item
-    assert checkpoint is not None
+        metrics["training"] = yield from train_on_auto_labels(out, setup, seed)
+        checkpoint = Path(metrics["training"]["checkpoint"])
     scores, skipped = score_real(segmenter(checkpoint), datasets, out, crdld_limit)
     metrics.update(scores)
     if finetune_epochs and "strawberry" in scores:

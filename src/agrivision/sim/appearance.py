@@ -85,14 +85,15 @@ def value_noise(points: NDArray[np.floating], cell_m: float | NDArray[np.floatin
     f = q - base
     w = f * f * (3.0 - 2.0 * f)
     i = base.astype(np.int64)
-    out = np.zeros(len(q), np.float32)
+    out: NDArray[np.float32] = np.zeros(len(q), np.float32)
     for dx in (0, 1):
         wx = w[:, 0] if dx else 1.0 - w[:, 0]
         for dy in (0, 1):
             wy = w[:, 1] if dy else 1.0 - w[:, 1]
             for dz in (0, 1):
                 wz = w[:, 2] if dz else 1.0 - w[:, 2]
-                out += wx * wy * wz * _lattice_random(i[:, 0] + dx, i[:, 1] + dy, i[:, 2] + dz, seed)
+                corner = _lattice_random(i[:, 0] + dx, i[:, 1] + dy, i[:, 2] + dz, seed)
+                out += (wx * wy * wz * corner).astype(np.float32)
     return out
 
 
@@ -367,7 +368,8 @@ def draw_frame_appearance(ranges: AppearanceRanges, episode: EpisodeAppearance, 
     sky = _draw(rng, ranges.sky_brightness, 1.0)
     lighting = replace(base, sun=_draw(rng, ranges.sun, base.sun),
                        ambient=_draw(rng, ranges.ambient, base.ambient),
-                       sky_rgb=base.sky_rgb if sky == 1.0 else tuple(c * sky for c in base.sky_rgb),
+                       sky_rgb=base.sky_rgb if sky == 1.0 else (base.sky_rgb[0] * sky, base.sky_rgb[1] * sky,
+                                                                base.sky_rgb[2] * sky),
                        sky_nir=base.sky_nir if sky == 1.0 else base.sky_nir * sky)
     cam = replace(
         sensor, exposure=_draw(rng, ranges.exposure, sensor.exposure),
