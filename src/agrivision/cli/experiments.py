@@ -156,7 +156,8 @@ def experiment_sim_to_real(
     data: Annotated[Path | None, typer.Option(
         "--data", help="Folder holding autolabel_strawberry, crdld and maize_rows_roi (default: "
                        "../shared/datasets or $AGRIVISION_DATASETS).")] = None,
-    epochs: Annotated[int | None, typer.Option(help="Most training epochs (default: 12 quick, 40 full).")] = None,
+    epochs: Annotated[int | None, typer.Option(
+        help="Most training epochs (default: 12 quick, 40 full).")] = None,
     checkpoint: Annotated[Path | None, typer.Option(
         help="Score this CNN (best.pt of an earlier sim-to-real run, or model.onnx) instead of "
              "training one.")] = None,
