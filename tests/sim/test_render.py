@@ -7,6 +7,7 @@ from agrivision.classes import CROP as CLASS_CROP
 from agrivision.classes import LANE as CLASS_LANE
 from agrivision.errors import ConfigError
 from agrivision.geometry import SE3, Mount, PinholeCamera, pixel_to_ground
+from agrivision.sim.appearance import MaterialColour, SurfaceTexture
 from agrivision.sim.field import FieldSpec, build_field
 from agrivision.sim.presets import PRESETS, get_preset
 from agrivision.sim.render import (
@@ -30,10 +31,22 @@ def _view(field, x=4.0, row=2, lateral=0.0, yaw=0.0):
     return base, base @ MOUNT.base_from_optical
 
 
-def test_bare_ground_depth_matches_analytic_ray_plane():
+#: The strongest randomised appearance (agrivision.sim.appearance): the ground-truth checks hold
+#: with it as without (truth never sees textures or camera effects).
+TEXTURED = dict(texture=SurfaceTexture(seed=1, soil_clods=0.9, soil_stones=0.2, straw_fibres=1.0,
+                                       straw_gaps=0.3, leaf_veins=0.5, leaf_variation=0.45,
+                                       soil=MaterialColour(1.8, 0.2), leaf=MaterialColour(1.4, 1.3)),
+                sensor=SensorModel(noise_sigma=6.0, blur_sigma_px=1.2, white_balance=(1.25, 1.0, 0.75),
+                                   vignetting=0.4, jpeg_quality=25),
+                rng=np.random.default_rng(0))
+APPEARANCES = pytest.mark.parametrize("appearance", [dict(sensor=None), TEXTURED], ids=["plain", "randomised"])
+
+
+@APPEARANCES
+def test_bare_ground_depth_matches_analytic_ray_plane(appearance):
     field = build_field(FieldSpec(**BARE), seed=3)
     base, pose = _view(field)
-    out = Renderer(field.scene).render(CAM, pose, sensor=None)
+    out = Renderer(field.scene).render(CAM, pose, **appearance)
     # Field ground (crop rows and lanes), not the background plane beyond the field.
     soil = (out.material == MATERIALS["soil"]) & (out.depth > 0) & (out.class_id > 0)
     assert soil.mean() > 0.5
@@ -45,10 +58,11 @@ def test_bare_ground_depth_matches_analytic_ray_plane():
     np.testing.assert_allclose(out.depth[v, u], z, atol=1e-3)  # < 1 mm
 
 
-def test_bed_centre_points_project_to_crop_and_lane_centres_to_lane():
+@APPEARANCES
+def test_bed_centre_points_project_to_crop_and_lane_centres_to_lane(appearance):
     field = build_field(FieldSpec(**{**BARE, "bed_height_m": 0.15}), seed=4)
     base, pose = _view(field, row=2)
-    out = Renderer(field.scene).render(CAM, pose, sensor=None)
+    out = Renderer(field.scene).render(CAM, pose, **appearance)
     xs = np.linspace(2.5, 8.0, 30) + 4.0
     optical_from_world = pose.inverse()
     for row in (1, 2, 3):
